@@ -1,0 +1,549 @@
+"""Kinematics of the UPV 3UPS+RPU knee-rehabilitation robot.
+
+Conventions are those of ``shared/spec/kinematics.md`` (section numbers below refer to it):
+
+* pose ``y = (xm, zm, theta, psi)`` in m, m, rad, rad; ``R = Ry(theta) Rz(psi)`` (sec. 2.2);
+* actuated lengths ``q = (q13, q23, q33, q42)`` in m, full joint-centre distances (sec. 3.1);
+* ``J_D = dq/dy`` of the unsquared lengths with ``J_I = I`` (paper eq. 15, sec. 5);
+* screws ``(s; s0)`` referred to Om; twists ``(omega; v)``, wrenches ``(f; m)`` (sec. 6).
+
+Every function takes a pose of shape ``(4,)`` or a table of shape ``(N, 4)`` (any leading shape works)
+and returns arrays with the same leading shape.  ``evaluate_pose`` is the scalar fast path used on the
+100 Hz control tick; it computes the same numbers as the vectorised functions (the tests check both).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "LAB_START_POSE",
+    "OMEGA_PAIRS",
+    "PAPER_GEOMETRY",
+    "FKError",
+    "FKResult",
+    "Geometry",
+    "PoseIndices",
+    "constraint_wrenches",
+    "det_jd",
+    "evaluate_pose",
+    "forward_kinematics",
+    "forward_kinematics_table",
+    "inverse_kinematics",
+    "jacobian",
+    "limb_normal_angles",
+    "limit_violations",
+    "omega_angles",
+    "omega_min",
+    "ots",
+    "ots_nullspace",
+    "passive_angles",
+    "tws",
+]
+
+Array = NDArray[np.float64]
+
+# Limb pairs of the six Omega_ij in the lab's order (12, 13, 14, 23, 24, 34), 0-based (sec. 8).
+OMEGA_PAIRS: tuple[tuple[int, int], ...] = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+_PAIR_I = np.array([p[0] for p in OMEGA_PAIRS])
+_PAIR_J = np.array([p[1] for p in OMEGA_PAIRS])
+
+# The lab's de facto start pose (first sample of T1), the default cold-start guess of FK (sec. 4.2).
+LAB_START_POSE = (0.038310, 0.640040, 0.114319, 0.063530)
+
+
+@dataclass(frozen=True)
+class Geometry:
+    """The 11 geometric parameters (sec. 1) plus actuator and passive-joint limits (secs. 3.2, 10).
+
+    Lengths in m, angles in rad.  The defaults are the seed paper's configuration (the lab's "CF1").
+    """
+
+    r1: float = 0.4
+    r2: float = 0.4
+    r3: float = 0.4
+    d_s: float = 0.15
+    beta_fd: float = math.radians(90.0)
+    beta_fi: float = math.radians(45.0)
+    rm1: float = 0.3
+    rm2: float = 0.3
+    rm3: float = 0.3
+    beta_md: float = math.radians(50.0)
+    beta_mi: float = math.radians(90.0)
+    q_min: tuple[float, float, float, float] = (0.6537, 0.6474, 0.6502, 0.549)
+    q_max: tuple[float, float, float, float] = (0.9337, 0.9274, 0.9302, 0.829)
+    spherical_limit_rad: float = math.radians(38.0)
+    universal_limit_rad: float = math.radians(90.0)
+
+    def __post_init__(self) -> None:
+        for name in ("r1", "r2", "r3", "d_s", "beta_fd", "beta_fi", "rm1", "rm2", "rm3", "beta_md", "beta_mi"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ValueError(f"geometry parameter {name} must be finite, got {value!r}")
+        for name in ("r1", "r2", "r3", "rm1", "rm2", "rm3"):
+            if getattr(self, name) <= 0.0:
+                raise ValueError(f"geometry parameter {name} must be a positive length in m")
+        if len(self.q_min) != 4 or len(self.q_max) != 4:
+            raise ValueError("q_min and q_max must each hold 4 lengths in m")
+        for i, (lo, hi) in enumerate(zip(self.q_min, self.q_max, strict=True)):
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo < hi):
+                raise ValueError(f"actuator {i + 1} range must satisfy 0 < q_min < q_max, got [{lo}, {hi}]")
+
+    @classmethod
+    def from_vector(cls, params: ArrayLike, **limits: object) -> Geometry:
+        """Build from the lab's 11-vector (R1, R2, R3, d_s, beta_FD, beta_FI, Rm1, Rm2, Rm3, beta_MD, beta_MI)."""
+        p = np.asarray(params, dtype=float).ravel()
+        if p.shape != (11,):
+            raise ValueError(f"a geometry vector has 11 parameters, got {p.size}")
+        names = ("r1", "r2", "r3", "d_s", "beta_fd", "beta_fi", "rm1", "rm2", "rm3", "beta_md", "beta_mi")
+        return cls(**dict(zip(names, map(float, p), strict=True)), **limits)  # type: ignore[arg-type]
+
+    @cached_property
+    def base_points(self) -> Array:
+        """A0, B0, C0, D0 in {F} [m], shape (4, 3) (sec. 2.1)."""
+        return np.array(
+            [
+                [-self.r1, 0.0, 0.0],
+                [self.r2 * math.cos(self.beta_fd), self.r2 * math.sin(self.beta_fd), 0.0],
+                [self.r3 * math.cos(self.beta_fi), -self.r3 * math.sin(self.beta_fi), 0.0],
+                [self.d_s, 0.0, 0.0],
+            ]
+        )
+
+    @cached_property
+    def platform_points(self) -> Array:
+        """a1, b1, c1 in {M} [m], shape (3, 2): the (x, y) of each anchor, z_M = 0 (sec. 2.2)."""
+        return np.array(
+            [
+                [-self.rm1, 0.0],
+                [self.rm2 * math.cos(self.beta_md), self.rm2 * math.sin(self.beta_md)],
+                [self.rm3 * math.cos(self.beta_mi), -self.rm3 * math.sin(self.beta_mi)],
+            ]
+        )
+
+    @cached_property
+    def q_min_array(self) -> Array:
+        return np.array(self.q_min)
+
+    @cached_property
+    def q_max_array(self) -> Array:
+        return np.array(self.q_max)
+
+    @cached_property
+    def _scalars(self) -> tuple[float, ...]:
+        b = self.base_points
+        p = self.platform_points
+        return (*b[:3].ravel().tolist(), self.d_s, *p.ravel().tolist())
+
+
+PAPER_GEOMETRY = Geometry()
+
+
+class FKError(ValueError):
+    """Forward kinematics did not converge, or converged into another assembly mode."""
+
+
+@dataclass(frozen=True)
+class FKResult:
+    y: Array
+    iterations: int
+    det_jd: float
+
+
+@dataclass(frozen=True)
+class PoseIndices:
+    """Everything the controller needs at one pose (scalar fast path)."""
+
+    q: Array  # (4,) m
+    jd: Array  # (4, 4) J_D = dq/dy
+    det_jd: float  # m^2/rad^2
+    omega_deg: Array  # (6,) folded into [0, 90] deg, pair order 12 13 14 23 24 34
+    omega_min_deg: float
+    pair: tuple[int, int]  # 0-based limbs of Omega_min
+
+
+def _as_poses(y: ArrayLike) -> Array:
+    arr = np.asarray(y, dtype=float)
+    if arr.shape[-1:] != (4,):
+        raise ValueError(f"a pose has 4 coordinates (xm, zm, theta, psi), got shape {arr.shape}")
+    return arr
+
+
+def _limb_geometry(y: Array, geom: Geometry) -> tuple[Array, Array, Array, Array]:
+    """Platform anchor offsets r = R p (..., 3, 3), limb vectors d = P1 - P0 (..., 4, 3), n (..., 3), theta."""
+    xm, zm, th, ps = y[..., 0], y[..., 1], y[..., 2], y[..., 3]
+    ct, st = np.cos(th)[..., None], np.sin(th)[..., None]
+    cp, sp = np.cos(ps)[..., None], np.sin(ps)[..., None]
+    ax, ay = geom.platform_points[:, 0], geom.platform_points[:, 1]
+    u = ax * cp - ay * sp
+    w = ax * sp + ay * cp
+    r = np.stack((u * ct, w, -u * st), axis=-1)
+    om = np.stack((xm, np.zeros_like(xm), zm), axis=-1)
+    d = np.empty(y.shape[:-1] + (4, 3))
+    d[..., :3, :] = om[..., None, :] + r - geom.base_points[:3]
+    d[..., 3, :] = om - geom.base_points[3]
+    n = np.concatenate((st, np.zeros_like(st), ct), axis=-1)
+    return r, d, n, th
+
+
+def inverse_kinematics(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """Actuated lengths q = (q13, q23, q33, q42) [m] of pose(s) y (sec. 3.2)."""
+    _, d, _, _ = _limb_geometry(_as_poses(y), geom)
+    return np.sqrt(np.einsum("...ij,...ij->...i", d, d))
+
+
+def _unit_limbs(y: Array, geom: Geometry) -> tuple[Array, Array, Array, Array]:
+    r, d, n, th = _limb_geometry(y, geom)
+    q = np.sqrt(np.einsum("...ij,...ij->...i", d, d))
+    return r, d / q[..., None], n, q
+
+
+def jacobian(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """J_D = dq/dy [(m or rad) -> m], shape (..., 4, 4) (paper eq. 15 with J_I = I, sec. 5)."""
+    y = _as_poses(y)
+    r, z, n, _ = _unit_limbs(y, geom)
+    m = np.cross(r, z[..., :3, :])
+    jd = np.zeros(y.shape[:-1] + (4, 4))
+    jd[..., :, 0] = z[..., :, 0]
+    jd[..., :, 1] = z[..., :, 2]
+    jd[..., :3, 2] = m[..., 1]
+    jd[..., :3, 3] = np.einsum("...ij,...j->...i", m, n)
+    return jd
+
+
+def tws(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """Transmission wrench screws (f; m about Om), unit force, shape (..., 4, 6) (paper eq. 34)."""
+    y = _as_poses(y)
+    r, z, _, _ = _unit_limbs(y, geom)
+    out = np.zeros(y.shape[:-1] + (4, 6))
+    out[..., :, :3] = z
+    out[..., :3, 3:] = np.cross(r, z[..., :3, :])
+    return out
+
+
+def constraint_wrenches(y: ArrayLike) -> Array:
+    """The RPU limb's two constraint wrenches (f; m), shape (..., 2, 6) (sec. 6)."""
+    y = _as_poses(y)
+    th = y[..., 2]
+    out = np.zeros(y.shape[:-1] + (2, 6))
+    out[..., 0, 1] = 1.0
+    out[..., 1, 3] = np.cos(th)
+    out[..., 1, 5] = -np.sin(th)
+    return out
+
+
+_MINOR_ROWS = np.array([[r for r in range(4) if r != i] for i in range(4)])
+
+
+def _adjugate(jd: Array) -> Array:
+    """adj(J) = det(J) J^-1, defined (rank 1) even at det J = 0; shape (..., 4, 4)."""
+    sub = jd[..., _MINOR_ROWS[:, None, :, None], _MINOR_ROWS[None, :, None, :]]  # (..., 4, 4, 3, 3)
+    a, b, c = sub[..., 0, 0], sub[..., 0, 1], sub[..., 0, 2]
+    d, e, f = sub[..., 1, 0], sub[..., 1, 1], sub[..., 1, 2]
+    g, h, k = sub[..., 2, 0], sub[..., 2, 1], sub[..., 2, 2]
+    minors = a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
+    sign = np.array([[1.0, -1.0, 1.0, -1.0], [-1.0, 1.0, -1.0, 1.0]] * 2)
+    return np.swapaxes(minors * sign, -1, -2)
+
+
+def det_jd(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """det J_D [m^2/rad^2], unnormalised, the paper's |J_D| index before the absolute value (sec. 9)."""
+    return np.linalg.det(jacobian(y, geom))
+
+
+def _omega_from_adjugate(adj: Array) -> Array:
+    # OTS_i = M(theta) J_D^-1 e_i has omega_i = a_i e_y + b_i n with e_y perpendicular to n, so the
+    # angle between omega_i and omega_j is the planar angle of (a, b) (eq. 18); det cancels in it.
+    a, b = adj[..., 2, :], adj[..., 3, :]
+    ai, bi, aj, bj = a[..., _PAIR_I], b[..., _PAIR_I], a[..., _PAIR_J], b[..., _PAIR_J]
+    dot = np.abs(ai * aj + bi * bj)
+    cross = np.abs(ai * bj - bi * aj)
+    with np.errstate(invalid="ignore"):
+        deg = np.degrees(np.arctan2(cross, dot))
+    zero = (np.hypot(ai, bi) == 0.0) | (np.hypot(aj, bj) == 0.0)
+    return np.where(zero, np.nan, deg)
+
+
+def omega_angles(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """The six OTS angles Omega_ij [deg], folded into [0, 90], order 12 13 14 23 24 34 (eq. 18, sec. 8).
+
+    NaN where an OTS is a pure translation (|omega| = 0): treat as singular.
+    """
+    return _omega_from_adjugate(_adjugate(jacobian(y, geom)))
+
+
+def omega_min(omega_deg: ArrayLike) -> tuple[Array, Array]:
+    """Omega_min [deg] and its 0-based limb pair, shape (..., 2); NaN anywhere counts as 0 (singular)."""
+    om = np.asarray(omega_deg, dtype=float)
+    safe = np.where(np.isnan(om), 0.0, om)
+    k = np.argmin(safe, axis=-1)
+    pairs = np.array(OMEGA_PAIRS)[k]
+    return np.take_along_axis(safe, k[..., None], axis=-1)[..., 0], pairs
+
+
+def _twist_from_ydot(ydot: Array, th: Array) -> Array:
+    ct, st = np.cos(th)[..., None], np.sin(th)[..., None]
+    tdot, pdot = ydot[..., 2, :], ydot[..., 3, :]
+    out = np.empty(ydot.shape[:-2] + (4, 6))
+    out[..., 0] = pdot * st
+    out[..., 1] = tdot
+    out[..., 2] = pdot * ct
+    out[..., 3] = ydot[..., 0, :]
+    out[..., 4] = 0.0
+    out[..., 5] = ydot[..., 1, :]
+    return out
+
+
+def _normalise_omega(twists: Array) -> Array:
+    norm = np.linalg.norm(twists[..., :3], axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(norm > 0.0, twists / norm, np.nan)
+
+
+def ots(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """Output twist screws (omega; v_Om) with |omega| = 1, via J_D^-1 (eqs. 16-17, sec. 7 method 2).
+
+    Shape (..., 4, 6); row i is the platform twist when actuator i moves and the others are locked.
+    The sign is arbitrary (the Omega folding removes it).
+    """
+    y = _as_poses(y)
+    adj = _adjugate(jacobian(y, geom))
+    return _normalise_omega(_twist_from_ydot(adj, y[..., 2]))
+
+
+def ots_nullspace(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """OTS by the linear null space of the five reciprocity conditions (sec. 7 method 1), |omega| = 1."""
+    y = _as_poses(y)
+    wrenches = np.concatenate(
+        (np.broadcast_to(tws(y, geom)[..., None, :, :], y.shape[:-1] + (4, 4, 6)),
+         np.broadcast_to(constraint_wrenches(y)[..., None, :, :], y.shape[:-1] + (4, 2, 6))),
+        axis=-2,
+    )
+    keep = np.array([[j for j in range(6) if j != i] for i in range(4)])
+    rows = np.take_along_axis(wrenches, keep[..., None], axis=-2)  # (..., 4, 5, 6)
+    # wrench o twist = f . v + m . omega: a dot product of the twist (omega; v) with (m; f).
+    a = np.concatenate((rows[..., 3:], rows[..., :3]), axis=-1)
+    _, _, vh = np.linalg.svd(a)
+    return _normalise_omega(vh[..., -1, :])
+
+
+def passive_angles(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """Passive joint angles (q11, q12, q21, q22, q31, q32, q41) [rad], lab convention (sec. 3.2)."""
+    y = _as_poses(y)
+    _, d, _, _ = _limb_geometry(y, geom)
+    dx, dy, dz = d[..., :3, 0], d[..., :3, 1], d[..., :3, 2]
+    qi1 = np.arctan2(dz, dx)
+    qi2 = np.arctan2(np.hypot(dx, dz), -dy)
+    out = np.empty(y.shape[:-1] + (7,))
+    out[..., 0:6:2] = qi1
+    out[..., 1:6:2] = qi2
+    out[..., 6] = np.arctan2(geom.d_s - y[..., 0], y[..., 1])
+    return out
+
+
+def limb_normal_angles(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
+    """Angle between each limb and the platform normal n [rad], shape (..., 4) (sec. 3.2 joint limits)."""
+    y = _as_poses(y)
+    _, z, n, _ = _unit_limbs(y, geom)
+    c = np.einsum("...ij,...j->...i", z, n)
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def limit_violations(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> list[str]:
+    """Human-readable actuator-range and joint-angle violations at one pose (empty when within limits)."""
+    y = _as_poses(y)
+    if y.shape != (4,):
+        raise ValueError("limit_violations takes one pose of shape (4,)")
+    q = inverse_kinematics(y, geom)
+    ang = np.degrees(limb_normal_angles(y, geom))
+    out: list[str] = []
+    names = ("q13", "q23", "q33", "q42")
+    for i in range(4):
+        if q[i] < geom.q_min[i]:
+            out.append(f"{names[i]} = {q[i]:.4f} m is below its minimum {geom.q_min[i]:.4f} m")
+        elif q[i] > geom.q_max[i]:
+            out.append(f"{names[i]} = {q[i]:.4f} m is above its maximum {geom.q_max[i]:.4f} m")
+    sph = math.degrees(geom.spherical_limit_rad)
+    for i in range(3):
+        if ang[i] > sph:
+            out.append(f"spherical joint of limb {i + 1} at {ang[i]:.2f} deg exceeds {sph:.0f} deg")
+    uni = math.degrees(geom.universal_limit_rad)
+    if ang[3] > uni:
+        out.append(f"universal joint of limb 4 at {ang[3]:.2f} deg exceeds {uni:.0f} deg")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Scalar fast path: one pose, plain floats.  A 4x4 numpy call costs microseconds of overhead each, which
+# the 100 Hz tick cannot afford several times over; these loops are over the 3 UPS limbs, not the DOFs.
+
+
+def _ik_jd_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ...]) -> tuple[list, list]:
+    ax0, ay0, az0, bx0, by0, bz0, cx0, cy0, cz0, ds, pax, pay, pbx, pby, pcx, pcy = g
+    ct, st, cp, sp = math.cos(y2), math.sin(y2), math.cos(y3), math.sin(y3)
+    q = [0.0, 0.0, 0.0, 0.0]
+    jd = [[0.0] * 4 for _ in range(4)]
+    for i, (px, py, bx, by, bz) in enumerate(
+        ((pax, pay, ax0, ay0, az0), (pbx, pby, bx0, by0, bz0), (pcx, pcy, cx0, cy0, cz0))
+    ):
+        u = px * cp - py * sp
+        w = px * sp + py * cp
+        rx, ry, rz = u * ct, w, -u * st
+        dx, dy, dz = y0 + rx - bx, ry - by, y1 + rz - bz
+        qi = math.sqrt(dx * dx + dy * dy + dz * dz)
+        zx, zy, zz = dx / qi, dy / qi, dz / qi
+        mx, my, mz = ry * zz - rz * zy, rz * zx - rx * zz, rx * zy - ry * zx
+        q[i] = qi
+        row = jd[i]
+        row[0], row[1], row[2], row[3] = zx, zz, my, mx * st + mz * ct
+    dx, dz = y0 - ds, y1
+    q4 = math.sqrt(dx * dx + dz * dz)
+    q[3] = q4
+    jd[3][0], jd[3][1] = dx / q4, dz / q4
+    return q, jd
+
+
+def _det3(a, b, c, d, e, f, g, h, k):  # noqa: ANN001, ANN202
+    return a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
+
+
+def _adj_rows23_det(jd: list) -> tuple[list, list, float]:
+    """Rows 2 and 3 of adj(J_D) and det J_D; exploits J_D[3, 2] = J_D[3, 3] = 0."""
+    r0, r1, r2, r3 = jd
+    a = [0.0] * 4
+    b = [0.0] * 4
+    rows = (r0, r1, r2, r3)
+    for i in range(4):
+        o = [rows[k] for k in range(4) if k != i]
+        s = -1.0 if i % 2 else 1.0
+        # adj[k, i] = (-1)^(i+k) minor(i, k); k = 2 drops column 2, k = 3 drops column 3.
+        a[i] = s * _det3(o[0][0], o[0][1], o[0][3], o[1][0], o[1][1], o[1][3], o[2][0], o[2][1], o[2][3])
+        b[i] = -s * _det3(o[0][0], o[0][1], o[0][2], o[1][0], o[1][1], o[1][2], o[2][0], o[2][1], o[2][2])
+    # det by the last row: only columns 0 and 1 are non-zero there.
+    c30 = -_det3(r0[1], r0[2], r0[3], r1[1], r1[2], r1[3], r2[1], r2[2], r2[3])
+    c31 = _det3(r0[0], r0[2], r0[3], r1[0], r1[2], r1[3], r2[0], r2[2], r2[3])
+    return a, b, r3[0] * c30 + r3[1] * c31
+
+
+def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
+    """IK, J_D, det J_D and the six Omega_ij at one pose, as plain-float arithmetic (the tick's path)."""
+    y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
+    q, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
+    a, b, det = _adj_rows23_det(jd)
+    om = [0.0] * 6
+    best, best_k = math.inf, 0
+    for k, (i, j) in enumerate(OMEGA_PAIRS):
+        if (a[i] == 0.0 and b[i] == 0.0) or (a[j] == 0.0 and b[j] == 0.0):
+            om[k] = math.nan
+            val = 0.0
+        else:
+            val = om[k] = math.degrees(
+                math.atan2(abs(a[i] * b[j] - b[i] * a[j]), abs(a[i] * a[j] + b[i] * b[j]))
+            )
+        if val < best:
+            best, best_k = val, k
+    return PoseIndices(
+        q=np.array(q), jd=np.array(jd), det_jd=det, omega_deg=np.array(om),
+        omega_min_deg=best, pair=OMEGA_PAIRS[best_k],
+    )
+
+
+def _solve4(m: list, r: list) -> list:
+    """Solve m x = r for a 4x4 system by Gaussian elimination with partial pivoting (plain floats)."""
+    a = [m[0] + [r[0]], m[1] + [r[1]], m[2] + [r[2]], m[3] + [r[3]]]
+    for c in range(4):
+        p, best = c, abs(a[c][c])
+        for k in range(c + 1, 4):
+            v = abs(a[k][c])
+            if v > best:
+                p, best = k, v
+        if best == 0.0:
+            raise ZeroDivisionError
+        if p != c:
+            a[c], a[p] = a[p], a[c]
+        piv = a[c]
+        inv = 1.0 / piv[c]
+        for k in range(c + 1, 4):
+            rk = a[k]
+            f = rk[c] * inv
+            for j in range(c + 1, 5):
+                rk[j] -= f * piv[j]
+    x3 = a[3][4] / a[3][3]
+    x2 = (a[2][4] - a[2][3] * x3) / a[2][2]
+    x1 = (a[1][4] - a[1][2] * x2 - a[1][3] * x3) / a[1][1]
+    x0 = (a[0][4] - a[0][1] * x1 - a[0][2] * x2 - a[0][3] * x3) / a[0][0]
+    return [x0, x1, x2, x3]
+
+
+def forward_kinematics(
+    q: ArrayLike,
+    guess: ArrayLike = LAB_START_POSE,
+    geom: Geometry = PAPER_GEOMETRY,
+    *,
+    tol_m: float = 1e-12,
+    max_iter: int = 30,
+) -> FKResult:
+    """Pose y from lengths q by Newton on IK(y) - q = 0 with the analytic J_D (sec. 4.2).
+
+    ``guess`` is the warm start (the previous sample's pose on the tick).  Raises FKError when the
+    residual does not fall below ``tol_m`` within ``max_iter`` iterations, or when the solution's
+    det J_D has another sign than the guess's (another assembly mode).
+    """
+    qv = [float(v) for v in np.asarray(q, dtype=float).ravel()]
+    yv = [float(v) for v in np.asarray(guess, dtype=float).ravel()]
+    if len(qv) != 4 or len(yv) != 4:
+        raise ValueError("forward kinematics takes 4 lengths and a 4-coordinate guess")
+    if not all(math.isfinite(v) for v in qv + yv):
+        raise FKError("lengths and guess must be finite numbers")
+    g = geom._scalars
+    qk, jd = _ik_jd_scalar(*yv, g)
+    det0 = _adj_rows23_det(jd)[2]
+    for it in range(max_iter + 1):
+        res = [qk[i] - qv[i] for i in range(4)]
+        if max(abs(v) for v in res) < tol_m:
+            det = _adj_rows23_det(jd)[2]
+            if det * det0 <= 0.0:
+                raise FKError(
+                    f"forward kinematics converged into another assembly mode (det J_D {det:+.4g}, "
+                    f"guess {det0:+.4g})"
+                )
+            return FKResult(y=np.array(yv), iterations=it, det_jd=det)
+        if it == max_iter:
+            break
+        try:
+            step = _solve4(jd, res)
+        except ZeroDivisionError:
+            raise FKError("forward kinematics met a singular J_D (Type II singularity)") from None
+        yv = [yv[i] - step[i] for i in range(4)]
+        if not all(math.isfinite(v) for v in yv):
+            break
+        qk, jd = _ik_jd_scalar(*yv, g)
+    raise FKError(f"forward kinematics did not converge to {tol_m:g} m in {max_iter} iterations")
+
+
+def forward_kinematics_table(
+    q: ArrayLike,
+    guess: ArrayLike = LAB_START_POSE,
+    geom: Geometry = PAPER_GEOMETRY,
+    *,
+    tol_m: float = 1e-12,
+    max_iter: int = 30,
+) -> Array:
+    """FK of a whole (N, 4) table of lengths, row by row, each row warm-started from the previous one."""
+    qt = np.asarray(q, dtype=float)
+    if qt.ndim != 2 or qt.shape[1] != 4:
+        raise ValueError(f"a length table has shape (N, 4), got {qt.shape}")
+    out = np.empty_like(qt)
+    prev = np.asarray(guess, dtype=float)
+    for k in range(qt.shape[0]):
+        try:
+            prev = forward_kinematics(qt[k], prev, geom, tol_m=tol_m, max_iter=max_iter).y
+        except FKError as exc:
+            raise FKError(f"row {k + 1}: {exc}") from None
+        out[k] = prev
+    return out
