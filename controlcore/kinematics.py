@@ -29,6 +29,7 @@ __all__ = [
     "FKResult",
     "Geometry",
     "PoseIndices",
+    "check_pose",
     "constraint_wrenches",
     "det_jd",
     "evaluate_pose",
@@ -36,6 +37,7 @@ __all__ = [
     "forward_kinematics_table",
     "inverse_kinematics",
     "jacobian",
+    "lengths_and_jacobian",
     "limb_normal_angles",
     "limit_violations",
     "omega_angles",
@@ -191,6 +193,27 @@ def _limb_geometry(y: Array, geom: Geometry) -> tuple[Array, Array, Array, Array
     return r, d, n, th
 
 
+def check_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> None:
+    """Raise ValueError, in one sentence, when y is not a pose this robot can be assembled in.
+
+    The closed-form IK is a distance, so it is real for any finite pose; what fails is a platform on or
+    below the fixed base, a tilt or spin of 90 deg or more, or a limb of zero length (no J_D there).
+    """
+    arr = np.asarray(y, dtype=float)
+    if arr.shape != (4,):
+        raise ValueError(f"a pose has 4 coordinates (xm, zm, theta, psi), got {arr.size}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("pose coordinates must be finite numbers")
+    if arr[1] <= 0.0:
+        raise ValueError(f"pose has no inverse kinematics: zm = {arr[1]} m puts the platform on or below the base")
+    for name, v in (("theta", arr[2]), ("psi", arr[3])):
+        if abs(v) >= math.pi / 2:
+            raise ValueError(f"pose has no inverse kinematics: |{name}| = {abs(v):.3f} rad reaches 90 deg")
+    q = inverse_kinematics(arr, geom)
+    if q.min() < 1e-6:
+        raise ValueError(f"pose has no inverse kinematics: limb {int(np.argmin(q)) + 1} has zero length")
+
+
 def inverse_kinematics(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
     """Actuated lengths q = (q13, q23, q33, q42) [m] of pose(s) y (sec. 3.2)."""
     _, d, _, _ = _limb_geometry(_as_poses(y), geom)
@@ -198,7 +221,7 @@ def inverse_kinematics(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
 
 
 def _unit_limbs(y: Array, geom: Geometry) -> tuple[Array, Array, Array, Array]:
-    r, d, n, th = _limb_geometry(y, geom)
+    r, d, n, _ = _limb_geometry(y, geom)
     q = np.sqrt(np.einsum("...ij,...ij->...i", d, d))
     return r, d / q[..., None], n, q
 
@@ -320,12 +343,14 @@ def ots_nullspace(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
     """OTS by the linear null space of the five reciprocity conditions (sec. 7 method 1), |omega| = 1."""
     y = _as_poses(y)
     wrenches = np.concatenate(
-        (np.broadcast_to(tws(y, geom)[..., None, :, :], y.shape[:-1] + (4, 4, 6)),
-         np.broadcast_to(constraint_wrenches(y)[..., None, :, :], y.shape[:-1] + (4, 2, 6))),
+        (
+            np.broadcast_to(tws(y, geom)[..., None, :, :], y.shape[:-1] + (4, 4, 6)),
+            np.broadcast_to(constraint_wrenches(y)[..., None, :, :], y.shape[:-1] + (4, 2, 6)),
+        ),
         axis=-2,
     )
     keep = np.array([[j for j in range(6) if j != i] for i in range(4)])
-    rows = np.take_along_axis(wrenches, keep[..., None], axis=-2)  # (..., 4, 5, 6)
+    rows = wrenches[..., np.arange(4)[:, None], keep, :]  # (..., 4, 5, 6): all but limb i's own TWS
     # wrench o twist = f . v + m . omega: a dot product of the twist (omega; v) with (m; f).
     a = np.concatenate((rows[..., 3:], rows[..., :3]), axis=-1)
     _, _, vh = np.linalg.svd(a)
@@ -408,7 +433,14 @@ def _ik_jd_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ..
     return q, jd
 
 
-def _det3(a, b, c, d, e, f, g, h, k):  # noqa: ANN001, ANN202
+def lengths_and_jacobian(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> tuple[Array, Array]:
+    """q (4,) [m] and J_D (4, 4) at one pose, by the scalar fast path (for loops and the plant)."""
+    y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
+    q, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
+    return np.array(q), np.array(jd)
+
+
+def _det3(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float, k: float) -> float:
     return a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
 
 
@@ -442,14 +474,16 @@ def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
             om[k] = math.nan
             val = 0.0
         else:
-            val = om[k] = math.degrees(
-                math.atan2(abs(a[i] * b[j] - b[i] * a[j]), abs(a[i] * a[j] + b[i] * b[j]))
-            )
+            val = om[k] = math.degrees(math.atan2(abs(a[i] * b[j] - b[i] * a[j]), abs(a[i] * a[j] + b[i] * b[j])))
         if val < best:
             best, best_k = val, k
     return PoseIndices(
-        q=np.array(q), jd=np.array(jd), det_jd=det, omega_deg=np.array(om),
-        omega_min_deg=best, pair=OMEGA_PAIRS[best_k],
+        q=np.array(q),
+        jd=np.array(jd),
+        det_jd=det,
+        omega_deg=np.array(om),
+        omega_min_deg=best,
+        pair=OMEGA_PAIRS[best_k],
     )
 
 
@@ -485,14 +519,17 @@ def forward_kinematics(
     guess: ArrayLike = LAB_START_POSE,
     geom: Geometry = PAPER_GEOMETRY,
     *,
-    tol_m: float = 1e-12,
+    tol_m: float = 1e-13,
     max_iter: int = 30,
 ) -> FKResult:
     """Pose y from lengths q by Newton on IK(y) - q = 0 with the analytic J_D (sec. 4.2).
 
     ``guess`` is the warm start (the previous sample's pose on the tick).  Raises FKError when the
-    residual does not fall below ``tol_m`` within ``max_iter`` iterations, or when the solution's
-    det J_D has another sign than the guess's (another assembly mode).
+    residual does not fall below ``tol_m`` within ``max_iter`` iterations, when the solution is not a
+    pose of the robot (platform below the base, tilt or spin of 90 deg or more: the mirror images of
+    the closed-form distances), or when its det J_D has another sign than the guess's (another
+    assembly mode).  ``tol_m`` = 1e-13 m keeps |y error| near 1e-12 at cond(J_D) ~ 30; angles are
+    returned wrapped into (-pi, pi].
     """
     qv = [float(v) for v in np.asarray(q, dtype=float).ravel()]
     yv = [float(v) for v in np.asarray(guess, dtype=float).ravel()]
@@ -506,11 +543,17 @@ def forward_kinematics(
     for it in range(max_iter + 1):
         res = [qk[i] - qv[i] for i in range(4)]
         if max(abs(v) for v in res) < tol_m:
+            yv[2] = math.remainder(yv[2], 2.0 * math.pi)
+            yv[3] = math.remainder(yv[3], 2.0 * math.pi)
+            if yv[1] <= 0.0 or abs(yv[2]) >= math.pi / 2 or abs(yv[3]) >= math.pi / 2:
+                raise FKError(
+                    "forward kinematics converged to a mirror solution that is not a pose of the robot "
+                    f"(zm {yv[1]:.3f} m, theta {yv[2]:.3f} rad, psi {yv[3]:.3f} rad)"
+                )
             det = _adj_rows23_det(jd)[2]
             if det * det0 <= 0.0:
                 raise FKError(
-                    f"forward kinematics converged into another assembly mode (det J_D {det:+.4g}, "
-                    f"guess {det0:+.4g})"
+                    f"forward kinematics converged into another assembly mode (det J_D {det:+.4g}, guess {det0:+.4g})"
                 )
             return FKResult(y=np.array(yv), iterations=it, det_jd=det)
         if it == max_iter:
@@ -531,7 +574,7 @@ def forward_kinematics_table(
     guess: ArrayLike = LAB_START_POSE,
     geom: Geometry = PAPER_GEOMETRY,
     *,
-    tol_m: float = 1e-12,
+    tol_m: float = 1e-13,
     max_iter: int = 30,
 ) -> Array:
     """FK of a whole (N, 4) table of lengths, row by row, each row warm-started from the previous one."""

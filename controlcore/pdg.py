@@ -1,0 +1,88 @@
+"""PD+G joint position controller, run at the control rate (paper sec. IV and VII.A).
+
+    tau = Kp (q_ref - q) + Kd (qd_ref - qd) + G(y)
+
+``qd`` is the backward difference of the encoder lengths over one control period.  ``G(y)`` holds the
+model's gravity with the actuators: ``J_D^T G = -W_g(y)`` (dynamics.py), evaluated at the measured pose.
+Near a Type II singularity that system is ill-conditioned and G grows; saturation to ``tau_max_n``
+is where the real drives end too.
+
+Default gains hold the T2 pose against 20 N·m about psi with a deflection of about 3 mrad
+(tests/test_sim.py) and keep the loop with the sampled derivative well damped on the ~25 kg
+effective actuator mass of the simulated robot.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controlcore.dynamics import BodyParams, gravity_force
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian
+
+__all__ = ["PDGController", "PDGGains"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PDGGains:
+    """Gains per actuator (q13, q23, q33, q42)."""
+
+    kp_n_per_m: tuple[float, float, float, float] = (5.0e4, 5.0e4, 5.0e4, 5.0e4)
+    kd_n_s_per_m: tuple[float, float, float, float] = (1.5e3, 1.5e3, 1.5e3, 1.5e3)
+    tau_max_n: float = 1500.0
+    dt_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("kp_n_per_m", "kd_n_s_per_m"):
+            v = getattr(self, name)
+            if len(v) != 4 or not all(math.isfinite(x) and x >= 0.0 for x in v):
+                raise ValueError(f"{name} must be 4 finite non-negative gains")
+        if not (self.tau_max_n > 0.0 and math.isfinite(self.tau_max_n)):
+            raise ValueError("tau_max_n must be a positive force in N")
+        if not (self.dt_s > 0.0 and math.isfinite(self.dt_s)):
+            raise ValueError("dt_s must be a positive period in s")
+
+
+class PDGController:
+    """Stateful PD+G: holds the previous encoder sample for the velocity estimate."""
+
+    def __init__(
+        self,
+        gains: PDGGains | None = None,
+        body: BodyParams | None = None,
+        geom: Geometry = PAPER_GEOMETRY,
+        gravity: bool = True,
+    ) -> None:
+        self.gains = gains or PDGGains()
+        self.body = body or BodyParams()
+        self.geom = geom
+        self.gravity = gravity
+        self._kp = np.array(self.gains.kp_n_per_m)
+        self._kd = np.array(self.gains.kd_n_s_per_m)
+        self._q_prev: Array | None = None
+
+    def reset(self, q_meas: ArrayLike) -> None:
+        """Seed the velocity estimate from a measured q (zero velocity)."""
+        self._q_prev = np.array(q_meas, dtype=float)
+
+    def gravity_term(self, y: ArrayLike) -> Array:
+        """G(y) [N]: actuator forces that balance the model's gravity at pose y."""
+        jd = lengths_and_jacobian(y, self.geom)[1]
+        return np.linalg.solve(jd.T, -gravity_force(y, self.body))
+
+    def command(self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike) -> Array:
+        """Actuator forces [N] for one control period, saturated to +-tau_max_n."""
+        q = np.asarray(q_meas, dtype=float)
+        if self._q_prev is None:
+            self._q_prev = q.copy()
+        qd = (q - self._q_prev) / self.gains.dt_s
+        self._q_prev = q.copy()
+        tau = self._kp * (np.asarray(q_ref) - q) + self._kd * (np.asarray(qd_ref) - qd)
+        if self.gravity:
+            tau += self.gravity_term(y_meas)
+        return np.clip(tau, -self.gains.tau_max_n, self.gains.tau_max_n)

@@ -1,0 +1,163 @@
+"""The simulated robot behind the control core's hardware interfaces (the default driver set).
+
+``SimRobot`` implements ``PoseSource``, ``WrenchSource`` and ``Actuators``; the plant's state stays
+private.  Time is the simulator's own: ``advance(dt_s)`` integrates the plant, holding the last actuator
+command (zero-order hold), while the sensors sample on their own clocks:
+
+* encoders: q = IK(y) quantised to ``encoder_resolution_m`` (1 µm);
+* motion capture: y at 120 Hz (the paper's OptiTrack Flex 13), Gaussian noise 0.05 mm on xm, zm and
+  0.17 mrad on theta, psi (0.05 mm over the 0.3 m marker spread);
+* F/T: the patient's wrench in {M} about Om at every plant step, with a constant bias (drawn once,
+  within +-2 N and +-0.1 N·m) and Gaussian noise at the FTN-Delta's resolution (0.065 N Fx, Fy;
+  0.125 N Fz; 0.004 N·m), until ``tare()``.
+
+Deterministic for a given seed: one numpy Generator draws every noise sample in a fixed order.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controlcore.dynamics import pose_to_platform_wrench
+from controlcore.interfaces import PoseSample, WrenchSample
+from controlcore.kinematics import lengths_and_jacobian
+from drivers.sim.patient import Patient, PatientSpec
+from drivers.sim.plant import Plant, PlantParams
+
+__all__ = ["SimConfig", "SimRobot"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    plant: PlantParams = field(default_factory=PlantParams)
+    encoder_resolution_m: float = 1.0e-6
+    mocap_rate_hz: float = 120.0
+    mocap_noise: tuple[float, float, float, float] = (5.0e-5, 5.0e-5, 1.7e-4, 1.7e-4)  # m, m, rad, rad
+    ft_noise: tuple[float, ...] = (0.065, 0.065, 0.125, 0.004, 0.004, 0.004)  # N x3, N·m x3
+    ft_bias_max: tuple[float, float] = (2.0, 0.1)  # N, N·m
+
+    def __post_init__(self) -> None:
+        if not (self.encoder_resolution_m > 0.0 and math.isfinite(self.encoder_resolution_m)):
+            raise ValueError("encoder_resolution_m must be a positive length in m")
+        if not (self.mocap_rate_hz > 0.0 and math.isfinite(self.mocap_rate_hz)):
+            raise ValueError("mocap_rate_hz must be a positive rate in Hz")
+        if len(self.mocap_noise) != 4 or len(self.ft_noise) != 6:
+            raise ValueError("mocap_noise has 4 standard deviations and ft_noise 6")
+
+
+class SimRobot:
+    """A simulated robot and its sensors, stepped in simulated time."""
+
+    def __init__(
+        self,
+        y0: ArrayLike,
+        patient: PatientSpec | None = None,
+        config: SimConfig | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.config = config or SimConfig()
+        self._plant = Plant(self.config.plant, y0)
+        self._patient = Patient(patient or PatientSpec(), y0)
+        self._rng = np.random.default_rng(seed)
+        self._tau = np.zeros(4)
+        self._enabled = False
+        self._plant.set_brake(True)
+        c = self.config
+        self._mocap_sigma = np.array(c.mocap_noise)
+        self._ft_sigma = np.array(c.ft_noise)
+        self._ft_bias = self._rng.uniform(-1.0, 1.0, 6) * np.repeat(c.ft_bias_max, 3)
+        self._ft_tare = np.zeros(6)
+        self._mocap_period = 1.0 / c.mocap_rate_hz
+        self._next_mocap = 0.0
+        self._pose = PoseSample(0.0, self._plant.y.copy())
+        self._w_patient = np.zeros(4)
+        self._sample_sensors()
+
+    @property
+    def time_s(self) -> float:
+        return self._plant.t_s
+
+    def advance(self, dt_s: float) -> None:
+        """Integrate the plant for dt_s [s] (a whole number of plant steps) under the held command."""
+        n = round(dt_s / self.config.plant.step_s)
+        if n < 1 or abs(n * self.config.plant.step_s - dt_s) > 1e-9:
+            raise ValueError(f"dt_s = {dt_s} s is not a whole number of {self.config.plant.step_s} s plant steps")
+        plant = self._plant
+        tau = np.zeros(4) if plant.braked else self._tau
+        for _ in range(n):
+            self._w_patient = self._patient.force(plant.t_s, plant.y, plant.yd)
+            plant.step(tau, self._w_patient)
+            self._sample_sensors()
+
+    def _sample_sensors(self) -> None:
+        # Only the motion capture samples on its own clock; the F/T (1 kHz and faster on the real box)
+        # is read as its latest sample, drawn when read.
+        plant = self._plant
+        if plant.t_s + 1e-12 >= self._next_mocap:
+            y = plant.y + self._rng.normal(0.0, 1.0, 4) * self._mocap_sigma
+            self._pose = PoseSample(plant.t_s, y)
+            self._next_mocap += self._mocap_period
+
+    # PoseSource
+    def read_pose(self) -> PoseSample:
+        return self._pose
+
+    # WrenchSource
+    def _wrench_raw(self) -> Array:
+        return (
+            pose_to_platform_wrench(self._w_patient, self._plant.y)
+            + self._ft_bias
+            + self._rng.normal(0.0, 1.0, 6) * self._ft_sigma
+        )
+
+    def read_wrench(self) -> WrenchSample:
+        return WrenchSample(self._plant.t_s, self._wrench_raw() - self._ft_tare)
+
+    def tare(self) -> None:
+        """Zero the sensor on the mean of 100 samples (0.1 s at the sensor's 1 kHz), as one does in practice."""
+        self._ft_tare = np.mean([self._wrench_raw() for _ in range(100)], axis=0)
+
+    # Actuators
+    def read_positions(self) -> Array:
+        q = lengths_and_jacobian(self._plant.y, self.config.plant.geom)[0]
+        res = self.config.encoder_resolution_m
+        return np.round(q / res) * res
+
+    def command_force(self, tau_n: Array) -> Array:
+        tau = np.asarray(tau_n, dtype=float)
+        if tau.shape != (4,) or not np.all(np.isfinite(tau)):
+            raise ValueError("an actuator command is 4 finite forces in N")
+        if not self._enabled:
+            return np.zeros(4)
+        limit = self.config.plant.tau_max_n
+        self._tau = np.clip(tau, -limit, limit)
+        return self._tau.copy()
+
+    def enable(self) -> None:
+        self._enabled = True
+        self._plant.set_brake(False)
+
+    def brake(self) -> None:
+        self._enabled = False
+        self._tau = np.zeros(4)
+        self._plant.set_brake(True)
+
+    def fault(self) -> str | None:
+        stops = np.flatnonzero(self._plant.end_stop)
+        if stops.size:
+            return f"actuator {int(stops[0]) + 1} is at its end stop"
+        return None
+
+    def ground_truth(self) -> tuple[Array, Array]:
+        """The plant's true pose and velocity, for tests and experiment metrics only (not an interface)."""
+        return self._plant.y.copy(), self._plant.yd.copy()
+
+    def patient_force(self) -> Array:
+        """The true generalized force the patient applies now (tests and metrics only)."""
+        return self._w_patient.copy()

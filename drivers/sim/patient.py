@@ -1,0 +1,81 @@
+"""The simulated patient: the generalized force W_ext [N, N, N·m, N·m] the leg applies to the platform.
+
+W_ext(t, y, y') = scripted active push (piecewise-linear over time, held after the last breakpoint)
+                  - K_leg (y - y_rest) - D_leg y'              (a passive leg about its rest pose)
+
+The leg's weight is part of the rigid body (dynamics.BodyParams) and is tared out of the F/T reading,
+as a therapist tares the sensor with the leg strapped in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from itertools import pairwise
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["Patient", "PatientSpec"]
+
+Array = NDArray[np.float64]
+Vec4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class PatientSpec:
+    """``script``: (t [s], W (4,)) breakpoints, times increasing; before the first one W is 0."""
+
+    script: tuple[tuple[float, Vec4], ...] = ()
+    stiffness: Vec4 = (0.0, 0.0, 0.0, 0.0)  # N/m, N/m, N·m/rad, N·m/rad
+    damping: Vec4 = (0.0, 0.0, 0.0, 0.0)  # N·s/m, N·s/m, N·m·s/rad, N·m·s/rad
+    rest_pose: Vec4 | None = None  # None: the pose where the simulation starts
+
+    def __post_init__(self) -> None:
+        times = [t for t, _ in self.script]
+        if any(b <= a for a, b in pairwise(times)):
+            raise ValueError("patient script times must be strictly increasing")
+        for t, w in self.script:
+            if not math.isfinite(t) or len(w) != 4 or not all(math.isfinite(v) for v in w):
+                raise ValueError("each patient script breakpoint is (t_s, four finite generalized forces)")
+        for name in ("stiffness", "damping"):
+            v = getattr(self, name)
+            if len(v) != 4 or not all(math.isfinite(x) and x >= 0.0 for x in v):
+                raise ValueError(f"patient {name} must be 4 finite non-negative values")
+
+    @classmethod
+    def psi_push(cls, peak_nm: float = 20.0, start_s: float = 5.0, ramp_s: float = 40.0) -> PatientSpec:
+        """T2's patient: a torque about psi ramping from 0 to ``peak_nm`` and held (paper sec. VII.C.2)."""
+        return cls(
+            script=((start_s, (0.0, 0.0, 0.0, 0.0)), (start_s + ramp_s, (0.0, 0.0, 0.0, peak_nm))),
+            stiffness=(50.0, 50.0, 2.0, 1.0),
+            damping=(20.0, 20.0, 1.0, 0.5),
+        )
+
+    @classmethod
+    def relaxed_leg(cls) -> PatientSpec:
+        """A passive leg that follows the robot: light stiffness and damping, no active push."""
+        return cls(stiffness=(50.0, 50.0, 2.0, 1.0), damping=(20.0, 20.0, 1.0, 0.5))
+
+
+class Patient:
+    def __init__(self, spec: PatientSpec, y_start: ArrayLike) -> None:
+        self.spec = spec
+        self._t = np.array([t for t, _ in spec.script])
+        self._w = np.array([w for _, w in spec.script]).reshape(-1, 4)
+        self._k = np.array(spec.stiffness)
+        self._d = np.array(spec.damping)
+        self._rest = np.array(spec.rest_pose if spec.rest_pose is not None else y_start, dtype=float)
+
+    def active(self, t_s: float) -> Array:
+        """The scripted push at time t_s."""
+        if self._t.size == 0 or t_s < self._t[0]:
+            return np.zeros(4)
+        if t_s >= self._t[-1]:
+            return self._w[-1].copy()
+        k = int(np.searchsorted(self._t, t_s, side="right")) - 1
+        a = (t_s - self._t[k]) / (self._t[k + 1] - self._t[k])
+        return (1.0 - a) * self._w[k] + a * self._w[k + 1]
+
+    def force(self, t_s: float, y: Array, yd: Array) -> Array:
+        return self.active(t_s) - self._k * (y - self._rest) - self._d * yd
