@@ -14,6 +14,8 @@ def shared_dir() -> Path:
     env = os.environ.get("GENU_SHARED")
     path = Path(env) if env else Path(__file__).resolve().parents[1].parent / "shared"
     if not path.is_dir():
+        if os.environ.get("CI"):
+            pytest.fail(f"shared folder not found at {path}: CI must run beside shared/ (or set GENU_SHARED)")
         pytest.skip(f"shared folder not found at {path} (set GENU_SHARED)")
     return path
 

@@ -1,0 +1,119 @@
+"""The ``genu`` command line as a user runs it: a real process, its stdout, stderr and exit code."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from controlcore import kinematics as kin
+
+GENU = shutil.which("genu", path=str(Path(sys.executable).parent)) or "genu"
+
+
+def genu(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([GENU, *args], capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def assert_usage_error(res: subprocess.CompletedProcess[str], *fragments: str) -> None:
+    assert res.returncode == 2, res
+    assert res.stdout == ""
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1, res.stderr  # one sentence, no traceback
+    assert "Traceback" not in res.stderr
+    for f in fragments:
+        assert f in lines[0]
+
+
+def test_pose_json_is_exactly_one_object_with_the_reference_values():
+    res = genu("pose", "0.05", "0.73", "0.07", "-0.02", "--json")
+    assert res.returncode == 0 and res.stderr == ""
+    out = json.loads(res.stdout)
+    assert set(out) == {"y", "q", "omega_deg", "omega_min_deg", "pair", "det_jd", "within_limits", "violations"}
+    assert out["y"] == [0.05, 0.73, 0.07, -0.02]
+    assert out["q"] == pytest.approx([0.765992, 0.777306, 0.768664, 0.736817], abs=1e-6)
+    assert out["omega_deg"] == pytest.approx([80.146, 56.114, 52.278, 43.740, 47.576, 3.836], abs=1e-3)
+    assert out["omega_min_deg"] == pytest.approx(3.836, abs=1e-3)
+    assert out["pair"] == [3, 4]  # limbs numbered 1-4
+    assert out["det_jd"] == pytest.approx(0.02729, abs=1e-5)
+    assert out["within_limits"] is True and out["violations"] == []
+
+
+def test_pose_reports_limit_violations():
+    res = genu("pose", "0.15", "0.78", "0.4", "0.0", "--json")
+    out = json.loads(res.stdout)
+    assert out["within_limits"] is False
+    assert len(out["violations"]) == 1 and "q13" in out["violations"][0]
+
+
+def test_pose_human_output_names_the_pair_and_limits():
+    res = genu("pose", "0.0166", "0.7076", "0.150447", "0.316777")
+    assert res.returncode == 0
+    assert "Omega_min  0.136 deg, limbs 3 and 4" in res.stdout
+    assert "det J_D    +0.013585" in res.stdout
+    assert "within actuator and joint limits" in res.stdout
+
+
+def test_fk_json_round_trips_the_t1_end_pose():
+    y = np.array([0.0166, 0.7076, 0.150447, 0.316777])
+    q = kin.inverse_kinematics(y)
+    res = genu("fk", *[repr(float(v)) for v in q], "--guess", "0.02", "0.70", "0.15", "0.3", "--json")
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)
+    assert set(out) == {"y", "iterations", "det_jd"}
+    assert out["y"] == pytest.approx(y.tolist(), abs=1e-11)
+    assert 1 <= out["iterations"] <= 10
+    assert out["det_jd"] == pytest.approx(0.01358, abs=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (("pose", "1", "2", "3"), ("expected 4 numbers",)),
+        (("pose", "0.05", "x", "0.07", "0"), ("ZM", "number", "'x'")),
+        (("pose", "nan", "0.73", "0.07", "0"), ("XM", "finite")),
+        (("pose", "0.05", "inf", "0.07", "0"), ("ZM", "finite")),
+        (("pose", "0.05", "-0.73", "0.07", "0"), ("no inverse kinematics",)),
+        (("pose", "0.05", "0.73", "1.6", "0"), ("no inverse kinematics", "theta")),
+        (("fk", "0.7", "0.7", "0.7"), ("expected 4 numbers",)),
+        (("fk", "0.7", "0.7", "0.7", "abc"), ("Q42", "number")),
+        (("fk", "2", "2", "2", "2"), ("forward kinematics",)),
+        (("fk", "0.7", "0.7", "0.7", "0.7", "--guess", "1", "2"), ("--guess",)),
+        (("fk", "0.7", "0.7", "0.7", "-0.7"), ("positive",)),
+        (("fk", *map(str, kin.inverse_kinematics([0.05, 0.73, 0.07, -0.02])), "--guess", "0.0958", "0.7331",
+          "-0.0508", "0.2374"), ("assembly mode",)),
+        (("demo", "--speed", "-1"), ("--speed",)),
+        (("demo", "--profile", "/nonexistent/table.txt"), ("no such file",)),
+        (("nonsense",), ("invalid choice",)),
+        ((), ("required",)),
+    ],
+)
+def test_bad_input_is_exit_2_and_one_sentence(args, fragments):
+    assert_usage_error(genu(*args), *fragments)
+
+
+def test_demo_rejects_a_bad_table_naming_row_and_column(tmp_path):
+    table = tmp_path / "bad.txt"
+    table.write_text("0.0383 0.6400 0.1143 0.0635\n0.0383 0.6400 oops 0.0635\n")
+    assert_usage_error(genu("demo", "--profile", str(table)), "row 2", "theta")
+    table.write_text("0.0383 -0.6400 0.1143 0.0635\n")
+    assert_usage_error(genu("demo", "--profile", str(table)), "row 1", "inverse kinematics")
+
+
+def test_demo_runs_the_simulated_robot_and_prints_live_indices():
+    res = genu("demo", "--speed", "0", "--duration", "16")
+    assert res.returncode == 0, res.stderr
+    lines = res.stdout.strip().splitlines()
+    ticks = [ln for ln in lines if ln.startswith("t ")]
+    assert len(ticks) == 33  # every 0.5 s over 16 s, plus the last tick
+    assert "Omega_min" in ticks[0] and "(3-4)" in ticks[-1]
+    assert "SINGULAR" not in ticks[0] and "SINGULAR" in ticks[-1]  # T1 runs into the limbs 3-4 singularity
+    summary = lines[-1]
+    assert summary.startswith("done: 1600 ticks")
+    rms_mm = float(summary.split("joint tracking RMS ")[1].split(" mm")[0])
+    assert rms_mm < 0.5
