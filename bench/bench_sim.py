@@ -1,0 +1,56 @@
+"""Simulation speed: the simulated robot tracking the whole lab T1 table under PD+G, unpaced.
+
+Run: .venv/bin/python bench/bench_sim.py
+Prints the plant step, one 10 ms advance (10 plant steps), the PD+G command, and the whole T1 run
+as a multiple of real time.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from controlcore.pdg import PDGController
+from controlcore.profiles import demo_profile
+from controlcore.tracking import track
+from drivers.sim.driver import SimRobot
+from drivers.sim.patient import PatientSpec
+
+
+def per_call_us(fn, n: int) -> tuple[float, float]:
+    samples = np.empty(n)
+    for i in range(n):
+        t0 = time.perf_counter_ns()
+        fn()
+        samples[i] = time.perf_counter_ns() - t0
+    return float(np.median(samples)) / 1e3, float(np.percentile(samples, 99)) / 1e3
+
+
+def main() -> None:
+    profile = demo_profile()
+    robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
+    robot.enable()
+    plant = robot._plant  # the bench measures the plant itself, below the driver interface
+    tau, w = np.zeros(4), np.zeros(4)
+    print(f"{'benchmark':48s} {'median':>10s} {'p99':>10s}")
+    med, p99 = per_call_us(lambda: plant.step(tau, w), 5000)
+    print(f"{'plant step (1 ms)':48s} {med:8.1f}us {p99:8.1f}us")
+    med, p99 = per_call_us(lambda: robot.advance(0.01), 1000)
+    print(f"{'SimRobot.advance(10 ms) = 10 plant steps':48s} {med:8.1f}us {p99:8.1f}us")
+    pdg = PDGController()
+    q, y = robot.read_positions(), robot.read_pose().y
+    pdg.reset(q)
+    med, p99 = per_call_us(lambda: pdg.command(q, np.zeros(4), q, y), 5000)
+    print(f"{'PD+G command':48s} {med:8.1f}us {p99:8.1f}us")
+
+    robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
+    t0 = time.perf_counter()
+    n = sum(1 for _ in track(robot, robot.advance, profile, PDGController()))
+    wall = time.perf_counter() - t0
+    sim_s = n * 0.01
+    print(f"T1 under PD+G: {n} ticks ({sim_s:.2f} s simulated) in {wall:.2f} s wall = {sim_s / wall:.1f}x real time")
+
+
+if __name__ == "__main__":
+    main()
