@@ -46,6 +46,7 @@ __all__ = [
     "ots_nullspace",
     "passive_angles",
     "tws",
+    "within_limits",
 ]
 
 Array = NDArray[np.float64]
@@ -377,6 +378,16 @@ def limb_normal_angles(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:
     _, z, n, _ = _unit_limbs(y, geom)
     c = np.einsum("...ij,...j->...i", z, n)
     return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def within_limits(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> NDArray[np.bool_]:
+    """Whether each pose is inside the actuator ranges and the 38 deg / 90 deg joint limits, shape (...)."""
+    y = _as_poses(y)
+    q = inverse_kinematics(y, geom)
+    ang = limb_normal_angles(y, geom)
+    lim = np.array([geom.spherical_limit_rad] * 3 + [geom.universal_limit_rad])
+    ok = (q >= geom.q_min_array) & (q <= geom.q_max_array) & (ang <= lim)
+    return np.all(ok, axis=-1)
 
 
 def limit_violations(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> list[str]:

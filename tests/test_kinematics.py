@@ -453,3 +453,10 @@ def test_exact_type_ii_singularity_on_t2_sweep():
     assert abs(e.det_jd) < 1e-12 and e.omega_min_deg < 1e-3
     assert kin.omega_min(kin.omega_angles(y))[0] < 1e-3
     assert np.all(np.isfinite(kin.ots(y))) and kin.limit_violations(y) == []
+
+
+def test_within_limits_vectorised_agrees_with_the_violation_list(lab_dir):
+    probes = np.array([T2, (0.15, 0.78, 0.4, 0.0), (-0.035, 0.655, 0.226, -0.01), (0.0, 0.95, 0.0, 0.0)])
+    assert kin.within_limits(probes).tolist() == [not kin.limit_violations(p) for p in probes]
+    assert kin.within_limits(probes).tolist() == [True, False, False, False]
+    assert kin.within_limits(np.loadtxt(lab_dir / "ref_cart_TE0_CF1_VFS1.txt")).all()
