@@ -42,6 +42,7 @@ __all__ = [
     "limit_violations",
     "omega_angles",
     "omega_min",
+    "omega_min_at",
     "ots",
     "ots_nullspace",
     "passive_angles",
@@ -496,6 +497,22 @@ def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
         omega_min_deg=best,
         pair=OMEGA_PAIRS[best_k],
     )
+
+
+def omega_min_at(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> float:
+    """Omega_min [deg] alone at one pose, the cheapest path (for look-ahead candidates); NaN counts as 0."""
+    y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
+    _, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
+    a, b, _ = _adj_rows23_det(jd)
+    best = math.inf
+    for i, j in OMEGA_PAIRS:
+        ni, nj = a[i] * a[i] + b[i] * b[i], a[j] * a[j] + b[j] * b[j]
+        if ni == 0.0 or nj == 0.0:
+            return 0.0
+        val = math.atan2(abs(a[i] * b[j] - b[i] * a[j]), abs(a[i] * a[j] + b[i] * b[j]))
+        if val < best:
+            best = val
+    return math.degrees(best)
 
 
 def _solve4(m: list, r: list) -> list:

@@ -70,12 +70,15 @@ class PDGController:
         """Seed the velocity estimate from a measured q (zero velocity)."""
         self._q_prev = np.array(q_meas, dtype=float)
 
-    def gravity_term(self, y: ArrayLike) -> Array:
-        """G(y) [N]: actuator forces that balance the model's gravity at pose y."""
-        jd = lengths_and_jacobian(y, self.geom)[1]
+    def gravity_term(self, y: ArrayLike, jd: Array | None = None) -> Array:
+        """G(y) [N]: actuator forces that balance the model's gravity at pose y (J_D at y may be given)."""
+        if jd is None:
+            jd = lengths_and_jacobian(y, self.geom)[1]
         return np.linalg.solve(jd.T, -gravity_force(y, self.body))
 
-    def command(self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike) -> Array:
+    def command(
+        self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike, jd: Array | None = None
+    ) -> Array:
         """Actuator forces [N] for one control period, saturated to +-tau_max_n."""
         q = np.asarray(q_meas, dtype=float)
         if self._q_prev is None:
@@ -84,5 +87,5 @@ class PDGController:
         self._q_prev = q.copy()
         tau = self._kp * (np.asarray(q_ref) - q) + self._kd * (np.asarray(qd_ref) - qd)
         if self.gravity:
-            tau += self.gravity_term(y_meas)
+            tau += self.gravity_term(y_meas, jd)
         return np.clip(tau, -self.gains.tau_max_n, self.gains.tau_max_n)

@@ -1,0 +1,193 @@
+"""The combined controller (paper sec. VI, Fig. 3): admittance and singularity evasion in one joint DMP.
+
+One ``tick`` is the whole 100 Hz step:
+
+1. singularity indices on the measured (motion-capture) pose: Omega_ij, Omega_min and pair, det J_D;
+2. admittance error e_F = F_ref(x) - F_meas (eqs. 13-14) through H (eq. 28), input held at 0 while
+   singular (sing_pin), mapped to joint space f_C_adm = J_D F_H (eq. 27, J_I = I);
+3. evader coupling f_C_eva (eqs. 19-25), its directions chosen by a look-ahead on the DMP with the
+   candidate poses predicted to first order from the measured one, y + J_D^-1 (q_cand - q);
+4. the joint DMP stepped with f_C = f_C_eva + f_C_adm (eq. 30), its output saturated to the actuator
+   ranges (Fig. 1) and tracked by PD+G.
+
+The controller sees only measurements (encoders, pose, wrench); it never knows whether the robot is real.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from controlcore.admittance import Admittance, admittance_design
+from controlcore.dmp import DMP, design_msd
+from controlcore.dynamics import BodyParams, platform_wrench_to_pose
+from controlcore.evader import Evader, EvaderParams
+from controlcore.force_profile import ForceProfile, admittance_error
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry, PoseIndices, evaluate_pose, omega_min_at
+from controlcore.pdg import PDGController, PDGGains
+from controlcore.tracking import reference_lengths
+
+__all__ = ["Controller", "ControllerConfig", "Measurement", "TickOutput"]
+
+Array = NDArray[np.float64]
+Vec4 = tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Every gain and limit of the combined controller; the paper's values (sec. VII.B) by default."""
+
+    dt_s: float = 0.01
+    settling_eva_s: float = 0.2  # t_s_eva: the joint DMP's 2 % settling time
+    gain_eva_m_per_n: float = 0.001  # G_eva: the joint DMP's static gain
+    design_rule: str = "exact"  # "exact" 2 % settling of a double pole, or "paper" (eq. 39's 4 / omega_n)
+    evader_enabled: bool = True
+    evader: EvaderParams = field(default_factory=EvaderParams)
+    lookahead_steps: int = 1  # horizon of the direction choice [periods]
+    admittance_enabled: bool = True
+    sing_pin_enabled: bool = True
+    gain_adm: Vec4 = (0.004, 0.002, 0.04, 0.04)  # m/N, m/N, rad/(N·m), rad/(N·m)
+    settling_adm_s: Vec4 = (4.0, 2.0, 4.0, 4.0)
+    pdg: PDGGains = field(default_factory=PDGGains)
+    body: BodyParams = field(default_factory=BodyParams)
+    geom: Geometry = PAPER_GEOMETRY
+
+    def __post_init__(self) -> None:
+        if not (self.dt_s > 0.0 and math.isfinite(self.dt_s)):
+            raise ValueError("dt_s must be a positive period in s")
+        if not (self.settling_eva_s > 2 * self.dt_s and math.isfinite(self.settling_eva_s)):
+            raise ValueError("settling_eva_s must be a finite time longer than two periods")
+        if not (self.gain_eva_m_per_n > 0.0 and math.isfinite(self.gain_eva_m_per_n)):
+            raise ValueError("gain_eva_m_per_n must be positive and finite")
+        if self.design_rule not in ("exact", "paper"):
+            raise ValueError("design_rule must be 'exact' or 'paper'")
+        if not (1 <= self.lookahead_steps <= 1000):
+            raise ValueError("lookahead_steps must be between 1 and 1000 periods")
+        if len(self.gain_adm) != 4 or not all(math.isfinite(g) and g > 0.0 for g in self.gain_adm):
+            raise ValueError("gain_adm must be 4 positive gains")
+        if len(self.settling_adm_s) != 4 or not all(t > self.settling_eva_s for t in self.settling_adm_s):
+            raise ValueError("settling_adm_s must be 4 times longer than settling_eva_s (sec. VI: t_s_adm >> t_s_eva)")
+        if abs(self.pdg.dt_s - self.dt_s) > 1e-12 or abs(self.evader.dt_s - self.dt_s) > 1e-12:
+            raise ValueError("pdg.dt_s and evader.dt_s must equal dt_s")
+
+    @classmethod
+    def build(cls, **overrides: object) -> ControllerConfig:
+        """The defaults with overrides; a dt_s override carries to the PD+G and evader periods."""
+        dt = overrides.get("dt_s", cls.dt_s)
+        pdg = overrides.pop("pdg", PDGGains())
+        evader = overrides.pop("evader", EvaderParams())
+        return cls(
+            pdg=dataclasses.replace(pdg, dt_s=dt),  # type: ignore[type-var]
+            evader=dataclasses.replace(evader, dt_s=dt),  # type: ignore[type-var]
+            **overrides,  # type: ignore[arg-type]
+        )
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """What the drivers gave this tick: encoder lengths [m], the measured pose, the F/T wrench in {M}."""
+
+    q: Array
+    y: Array
+    wrench: Array
+
+
+@dataclass(frozen=True)
+class TickOutput:
+    tau: Array  # N, the actuator command
+    q_ref: Array  # m, the DMP output after the range saturator
+    qd_ref: Array  # m/s
+    indices: PoseIndices  # at the measured pose
+    f_eva: Array  # joint-space coupling of the evader
+    f_adm: Array  # joint-space coupling of the admittance
+    f_h: Array  # F_H, the admittance filter's output in pose coordinates
+    f_meas: Array  # pose-coordinate wrench the robot exerts on the patient [N, N, N·m, N·m]
+    evader_active: bool
+    sing_pin: bool
+    phase: float  # canonical phase x
+    progress: float  # 0-1 through the exercise
+
+
+class Controller:
+    """Builds the DMP from a position profile (and a force profile) and runs the combined law."""
+
+    def __init__(self, profile: ArrayLike, force: ArrayLike | None = None, config: ControllerConfig | None = None):
+        self.config = cfg = config or ControllerConfig()
+        y_d = np.asarray(profile, dtype=float)
+        q_d, _ = reference_lengths(y_d, cfg.dt_s)
+        self.rows = len(q_d)
+        if self.rows < 3:
+            raise ValueError("a profile needs at least 3 rows")
+        design = design_msd(cfg.gain_eva_m_per_n, cfg.settling_eva_s, cfg.design_rule)
+        self.dmp = DMP(design, cfg.dt_s).fit(q_d)
+        self.force = ForceProfile(self.dmp.basis_).fit(np.zeros((self.rows, 4)) if force is None else force)
+        self.admittance = Admittance(
+            admittance_design(cfg.gain_adm, cfg.settling_adm_s, cfg.gain_eva_m_per_n, cfg.design_rule), cfg.dt_s
+        )
+        self.evader = Evader(cfg.evader)
+        self.pdg = PDGController(cfg.pdg, cfg.body, cfg.geom)
+        self._q_lo = np.array(cfg.geom.q_min)
+        self._q_hi = np.array(cfg.geom.q_max)
+        self.q_demo = q_d
+
+    def start(self, q_meas: ArrayLike) -> None:
+        """Seed the DMP and PD+G from the measured lengths (at rest); clear every coupling state."""
+        q = np.asarray(q_meas, dtype=float)
+        self.dmp.reset(q)
+        self.admittance.reset()
+        self.evader.reset()
+        self.pdg.reset(q)
+
+    @property
+    def finished(self) -> bool:
+        return self.dmp.n >= self.rows - 1
+
+    def tick(self, m: Measurement) -> TickOutput:
+        cfg = self.config
+        ind = evaluate_pose(m.y, cfg.geom)
+        jd = ind.jd
+        f_meas = -platform_wrench_to_pose(m.wrench, m.y)
+        e_f = admittance_error(self.force.reference(self.dmp.x), f_meas)
+        singular = ind.omega_min_deg < cfg.evader.omega_lim_deg or abs(ind.det_jd) < cfg.evader.det_lim
+        sing_pin = cfg.sing_pin_enabled and singular
+        if cfg.admittance_enabled:
+            f_h = self.admittance.step(e_f, sing_pin)
+            f_adm = Admittance.coupling(jd, f_h)
+        else:
+            f_h = f_adm = np.zeros(4)
+        if cfg.evader_enabled:
+            f_eva = self.evader.update(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, jd, f_adm))
+        else:
+            f_eva = np.zeros(4)
+        q_ref = np.clip(self.dmp.step(f_eva + f_adm), self._q_lo, self._q_hi)
+        qd_ref = self.dmp.v
+        tau = self.pdg.command(q_ref, qd_ref, m.q, m.y, jd)
+        return TickOutput(
+            tau=tau,
+            q_ref=q_ref,
+            qd_ref=qd_ref.copy(),
+            indices=ind,
+            f_eva=f_eva.copy(),
+            f_adm=f_adm,
+            f_h=f_h.copy(),
+            f_meas=f_meas,
+            evader_active=cfg.evader_enabled and self.evader.active,
+            sing_pin=sing_pin,
+            phase=self.dmp.x,
+            progress=min(1.0, self.dmp.n / (self.rows - 1)),
+        )
+
+    def _scorer(self, m: Measurement, jd: Array, f_adm: Array):
+        steps, geom, lo, hi = self.config.lookahead_steps, self.config.geom, self._q_lo, self._q_hi
+
+        def score(candidates: Array) -> tuple[Array, Array]:
+            q_next = self.dmp.lookahead(candidates + f_adm, steps)
+            inside = np.all((q_next >= lo) & (q_next <= hi), axis=1)
+            y_next = m.y + np.linalg.solve(jd, (q_next - m.q).T).T
+            return inside, np.array([omega_min_at(y, geom) for y in y_next])
+
+        return score

@@ -1,0 +1,122 @@
+"""Type II singularity evader: a PID per limb on the OTS angle and on det J_D (paper sec. V.B, eqs. 19-25).
+
+Active when Omega_min < Omega_lim or |det J_D| < |J_D|_lim.  The two limbs of the Omega_min pair get
+
+    e_Omega = 1 - Omega_min / Omega_lim,   e_J = 1 - |det J_D| / |J_D|_lim               (eqs. 19, 21)
+    |f_C|_l = Kp e + Kd e' + Ki [int e]_l   for each index below its limit               (eqs. 20, 22, 23)
+    f_C(l_1) = d_1 |f_C|_l1,  f_C(l_2) = d_2 |f_C|_l2                                     (eq. 24)
+
+with the directions d in {+1, -1}^2 chosen by a virtual look-ahead: the caller's ``score`` says, for each of
+the four candidate coupling vectors, whether the DMP's next reference stays inside the actuator ranges
+and what Omega_min it would give; the evader takes the highest Omega_min among those inside.  Limbs
+outside the pair keep their previous force and integrators (no chattering when the pair changes).
+
+An index above its limit contributes only its integrator, discharging (e < 0) and clamped at 0; once
+both are above, every limb's force is its integral action with its last direction (eq. 25).
+
+Decisions where the paper is silent: the PID magnitude is clamped at >= 0 (a negative P + D would turn
+the remembered direction round, and after exit the integrators would pull towards the singularity);
+the derivative is the backward difference of e over one period.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["DIRECTIONS", "Evader", "EvaderParams"]
+
+Array = NDArray[np.float64]
+
+# The four direction choices (d_1, d_2) of eq. 24.
+DIRECTIONS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
+
+Score = Callable[[Array], tuple[Array, Array]]
+
+
+@dataclass(frozen=True)
+class EvaderParams:
+    kp: float = 5.0
+    kd: float = 0.1
+    ki: float = 10.0
+    omega_lim_deg: float = 2.0
+    det_lim: float = 0.015
+    dt_s: float = 0.01
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "kd", "ki"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"evader gain {name} must be finite and non-negative")
+        for name in ("omega_lim_deg", "det_lim", "dt_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"evader {name} must be positive and finite")
+
+
+class Evader:
+    """Explicit state: per-limb integrators of both indices, per-limb directions and forces."""
+
+    def __init__(self, params: EvaderParams | None = None) -> None:
+        self.p = params or EvaderParams()
+        self.reset()
+
+    def reset(self) -> None:
+        self.int_omega = np.zeros(4)
+        self.int_det = np.zeros(4)
+        self.directions = np.ones(4)
+        self.force = np.zeros(4)
+        self.active = False
+        self.pair: tuple[int, int] | None = None
+        self.flips = 0
+        self._e_prev: tuple[float, float] | None = None
+
+    def errors(self, omega_min_deg: float, det_jd: float) -> tuple[float, float]:
+        """(e_Omega, e_J) of eqs. 19 and 21; positive below the limits."""
+        return 1.0 - omega_min_deg / self.p.omega_lim_deg, 1.0 - abs(det_jd) / self.p.det_lim
+
+    def update(self, omega_min_deg: float, pair: tuple[int, int], det_jd: float, score: Score) -> Array:
+        """One period; returns f_C_eva (4,) in joint space [N]."""
+        p = self.p
+        e_om, e_j = self.errors(omega_min_deg, det_jd)
+        prev = self._e_prev if self._e_prev is not None else (e_om, e_j)
+        de_om, de_j = (e_om - prev[0]) / p.dt_s, (e_j - prev[1]) / p.dt_s
+        self._e_prev = (e_om, e_j)
+        on_om, on_j = e_om > 0.0, e_j > 0.0
+        self.active = on_om or on_j
+        if not self.active:
+            # eq. 25: P and D cancelled, every integrator discharges to 0, force = integral action.
+            np.maximum(self.int_omega + e_om * p.dt_s, 0.0, out=self.int_omega)
+            np.maximum(self.int_det + e_j * p.dt_s, 0.0, out=self.int_det)
+            self.force = self.directions * (p.ki * (self.int_omega + self.int_det))
+            self.pair = None
+            return self.force
+        limbs = list(pair)
+        mag = np.zeros(2)
+        for integ, e, de, on in ((self.int_omega, e_om, de_om, on_om), (self.int_det, e_j, de_j, on_j)):
+            if on:
+                integ[limbs] += e * p.dt_s
+                mag += p.kp * e + p.kd * de + p.ki * integ[limbs]
+            else:
+                integ[limbs] = np.maximum(integ[limbs] + e * p.dt_s, 0.0)
+                mag += p.ki * integ[limbs]
+        np.maximum(mag, 0.0, out=mag)
+        candidates = np.repeat(self.force[None, :], 4, axis=0)
+        candidates[:, limbs] = DIRECTIONS * mag
+        inside, omega = score(candidates)
+        value = np.where(inside, omega, -np.inf) if inside.any() else omega
+        best = int(np.argmax(value))
+        current = int(np.flatnonzero((DIRECTIONS == self.directions[limbs]).all(axis=1))[0])
+        if value[current] >= value[best]:
+            best = current  # ties (e.g. a zero magnitude) keep the directions already in use
+        new_dirs = DIRECTIONS[best]
+        if self.pair == pair and np.any(self.directions[limbs] != new_dirs):
+            self.flips += 1
+        self.directions[limbs] = new_dirs
+        self.force = candidates[best]
+        self.pair = pair
+        return self.force
