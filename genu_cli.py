@@ -109,7 +109,7 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from controlcore.demo import run_demo
-    from controlcore.profiles import TableError, demo_profile, read_table
+    from controlcore.profiles import TableError, lab_table, read_table
     from controlcore.tracking import validate_profile
     from drivers.sim.driver import SimRobot
     from drivers.sim.patient import PatientSpec
@@ -119,7 +119,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.duration is not None and not (args.duration > 0.0 and math.isfinite(args.duration)):
         raise UsageError("--duration must be a positive number of seconds")
     try:
-        profile = read_table(args.profile) if args.profile else demo_profile()
+        profile = read_table(args.profile) if args.profile else lab_table("T1")
     except TableError as exc:
         raise UsageError(str(exc)) from None
     name = args.profile or "the lab's T1 exercise (ref_cart_TRR15_CF1_VS1)"
@@ -131,6 +131,115 @@ def cmd_demo(args: argparse.Namespace) -> int:
         raise UsageError(f"the profile's {exc}") from None
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=args.seed)
     return run_demo(robot, robot.advance, profile, name, speed=args.speed)
+
+
+class _Progress:
+    """A progress bar on stderr while a simulation runs, only when stderr is a terminal."""
+
+    def __init__(self, label: str) -> None:
+        self.label = label
+        self.tty = sys.stderr.isatty()
+        self._last = -1
+
+    def __call__(self, k: int, total: int) -> None:
+        if not self.tty:
+            return
+        pct = (k + 1) * 100 // total
+        if pct != self._last:
+            self._last = pct
+            bar = "#" * (pct // 4) + "." * (25 - pct // 4)
+            sys.stderr.write(f"\r{self.label} [{bar}] {pct:3d}%  {(k + 1) * 0.01:7.2f} s")
+            if k + 1 == total:
+                sys.stderr.write("\n")
+            sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.tty and self._last < 100:
+            sys.stderr.write("\n")
+
+
+def _run_simulation(profile, force, patient, evader: bool, out: str, seed: int, title: str, dt_s: float) -> int:
+    from pathlib import Path
+
+    from controlcore.controller import Controller, ControllerConfig
+    from controlcore.experiment import metrics, run, write_outputs
+    from drivers.sim.driver import SimRobot
+
+    config = ControllerConfig.build(dt_s=dt_s, evader_enabled=evader, sing_pin_enabled=evader)
+    try:
+        controller = Controller(profile, force, config)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    robot = SimRobot(profile[0], patient, seed=seed)
+    progress = _Progress(title)
+    trace = run(robot, robot.advance, controller, profile, on_tick=progress)
+    progress.close()
+    result = metrics(trace, dt_s)
+    result["experiment"] = title
+    result["evader"] = evader
+    result["seed"] = seed
+    out_dir = Path(out)
+    try:
+        write_outputs(trace, result, out_dir, title)
+    except OSError as exc:
+        raise UsageError(f"cannot write to {out_dir}: {exc.strerror}") from None
+    state = f"DIVERGED ({result['diverged_reason']})" if result["diverged"] else "stable"
+    window = result["evader_active_s"]
+    print(
+        f"{title}: {state}; Omega_min lowest {result['omega_min_deg_min']:.3f} deg, |det J_D| lowest "
+        f"{result['det_jd_min']:.4f}; evader engaged "
+        + (
+            f"{window[0]:.2f}-{window[1]:.2f} s on limbs {result['limbs']} with d = {result['directions']}"
+            if window
+            else "never"
+        )
+        + f"; {result['ticks']} ticks at {result['realtime_factor']:.1f}x real time; wrote {out_dir}/"
+    )
+    return 0
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    from controlcore.profiles import lab_table
+    from drivers.sim.patient import PatientSpec
+
+    if args.name == "T1":
+        profile, force, patient = lab_table("T1"), None, PatientSpec()
+    else:
+        profile, force = lab_table("T2"), lab_table("T2_force")
+        patient = PatientSpec.psi_push(peak_nm=20.0, start_s=5.0, ramp_s=60.0)
+    title = f"{args.name} evader {args.evader}"
+    return _run_simulation(profile, force, patient, args.evader == "on", args.out, args.seed, title, 0.01)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from controlcore.profiles import FORCE_COLUMNS, TableError, check_period, read_timed_table
+    from controlcore.tracking import validate_profile
+    from drivers.sim.patient import PatientSpec
+
+    dt = 0.01 if args.dt is None else args.dt
+    if not (dt > 0.0 and math.isfinite(dt)):
+        raise UsageError("--dt must be a positive period in s")
+    try:
+        profile, times = read_timed_table(args.profile)
+        check_period(times, dt, args.profile)
+        force = None
+        if args.force:
+            force, f_times = read_timed_table(args.force, FORCE_COLUMNS)
+            check_period(f_times, dt, args.force)
+            if len(force) != len(profile):
+                raise TableError(f"{args.force} has {len(force)} rows where the profile has {len(profile)}")
+    except TableError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        validate_profile(profile, within_limits=True)
+    except ValueError as exc:
+        raise UsageError(f"{args.profile} {exc}") from None
+    try:
+        patient = PatientSpec.parse(args.patient)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    title = f"simulate {args.profile} evader {args.evader}"
+    return _run_simulation(profile, force, patient, args.evader == "on", args.out, args.seed, title, dt)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -154,6 +263,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="stop after this many seconds of exercise")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors' noise")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("experiment", help="reproduce the paper's T1 or T2 on the simulated robot")
+    p.add_argument("name", choices=("T1", "T2"), help="T1: the lab's singular trajectory; T2: a static pose pushed")
+    p.add_argument("--evader", choices=("on", "off"), default="on", help="off also disables sing_pin")
+    p.add_argument("--out", required=True, help="output folder: metrics.json, trace.csv, fig*.png")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated sensors' noise")
+    p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser("simulate", help="rehearse any exercise table on the simulated robot")
+    p.add_argument("profile", help="position table: lab text format or CSV with a header")
+    p.add_argument("--force", help="force reference table (f_xm f_zm m_theta m_psi), same rows")
+    p.add_argument("--patient", default="leg", help="none | leg | push:DOF=PEAK@START-END, comma-separated")
+    p.add_argument("--evader", choices=("on", "off"), default="on")
+    p.add_argument("--dt", type=float, help="the table's period in s (default 0.01)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_simulate)
     return parser
 
 

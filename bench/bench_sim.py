@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from controlcore.pdg import PDGController
-from controlcore.profiles import demo_profile
+from controlcore.profiles import lab_table
 from controlcore.tracking import track
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
@@ -28,7 +28,7 @@ def per_call_us(fn, n: int) -> tuple[float, float]:
 
 
 def main() -> None:
-    profile = demo_profile()
+    profile = lab_table("T1")
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
     robot.enable()
     plant = robot._plant  # the bench measures the plant itself, below the driver interface

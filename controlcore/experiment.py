@@ -8,10 +8,12 @@ encoders warm-started every tick, the encoder lengths against the actuator range
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,7 +22,7 @@ from controlcore.controller import Controller, Measurement
 from controlcore.interfaces import Robot
 from controlcore.kinematics import FKError, forward_kinematics
 
-__all__ = ["DIVERGED_OMEGA_DEG", "TRACE_COLUMNS", "Trace", "metrics", "run"]
+__all__ = ["DIVERGED_OMEGA_DEG", "TRACE_COLUMNS", "Trace", "metrics", "run", "write_outputs"]
 
 Array = NDArray[np.float64]
 
@@ -180,3 +182,15 @@ def metrics(trace: Trace, dt_s: float = 0.01) -> dict:
         "wall_s": trace.wall_s,
         "realtime_factor": float(len(d) * dt_s / trace.wall_s) if trace.wall_s > 0 else math.inf,
     }
+
+
+def write_outputs(trace: Trace, result: dict, out_dir: Path, title: str) -> list[Path]:
+    """DIR/metrics.json, DIR/trace.csv (one row per tick, TRACE_COLUMNS) and the figures."""
+    from controlcore.figures import write_figures
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    np.savetxt(
+        out_dir / "trace.csv", trace.data, delimiter=",", header=",".join(TRACE_COLUMNS), comments="", fmt="%.9g"
+    )
+    return [out_dir / "metrics.json", out_dir / "trace.csv", *write_figures(trace, out_dir, title, result["limbs"])]

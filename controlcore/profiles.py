@@ -1,12 +1,15 @@
 """Exercise tables: the lab's plain-text format and CSV with a header.
 
-A table holds one row per control period (dt = 0.01 s unless stated) and four columns: a pose
-(xm, zm, theta, psi) [m, m, rad, rad], lengths (q13, q23, q33, q42) [m] or a force reference on the
-4 DOF [N, N, N·m, N·m].  Errors name the row (1-based, as an editor shows it) and the column.
+A table holds one row per control period and four columns: a pose (xm, zm, theta, psi) [m, m, rad, rad]
+or a force reference on the 4 DOF (f_xm, f_zm, m_theta, m_psi) [N, N, N·m, N·m].  The lab's format has no
+header and no time column, so its period is the one the caller states (0.01 s for the lab's files).  A CSV
+header may add a time column (``t``, ``t_s`` or ``time``), whose step must then equal that period.  Errors
+name the row (1-based, as an editor shows it) and the column.
 """
 
 from __future__ import annotations
 
+import gzip
 import io
 import math
 from importlib import resources
@@ -15,9 +18,32 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["POSE_COLUMNS", "TableError", "demo_profile", "parse_table", "read_table"]
+__all__ = [
+    "FORCE_COLUMNS",
+    "LAB_TABLES",
+    "POSE_COLUMNS",
+    "TableError",
+    "check_period",
+    "lab_table",
+    "parse_table",
+    "parse_timed_table",
+    "read_table",
+    "read_timed_table",
+]
 
 POSE_COLUMNS = ("xm", "zm", "theta", "psi")
+FORCE_COLUMNS = ("f_xm", "f_zm", "m_theta", "m_psi")
+TIME_COLUMNS = ("t", "t_s", "time")
+MAX_TABLE_BYTES = 64 * 1024 * 1024
+
+# The lab's reference tables shipped with the package (shared/data/lab/README.md says what they are).
+LAB_TABLES = {
+    "T1": "ref_cart_TRR15_CF1_VS1",
+    "T2": "ref_cart_TE0_CF1_VFS1",
+    "T2_force": "ref_Fent_TE0_CF1_VFS1",
+}
+
+Array = NDArray[np.float64]
 
 
 class TableError(ValueError):
@@ -32,56 +58,99 @@ def _is_number(s: str) -> bool:
     return True
 
 
-def parse_table(text: str, columns: tuple[str, ...] = POSE_COLUMNS, name: str = "table") -> NDArray[np.float64]:
-    """Parse a table from text; CSV with a header when the first line holds letters, else the lab format."""
+def _split(line: str, sep: str | None) -> list[str]:
+    return [c.strip() for c in (line.split(sep) if sep else line.split())]
+
+
+def parse_table(text: str, columns: tuple[str, ...] = POSE_COLUMNS, name: str = "table") -> Array:
+    """Parse a table; CSV with a header when the first line is all names, else the lab format."""
+    return parse_timed_table(text, columns, name)[0]
+
+
+def parse_timed_table(
+    text: str, columns: tuple[str, ...] = POSE_COLUMNS, name: str = "table"
+) -> tuple[Array, Array | None]:
+    """As parse_table, plus the header's time column [s] if it has one (else None)."""
     lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text)) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise TableError(f"{name} is empty")
     first = lines[0][1]
-    header: list[str] | None = None
-    sep: str | None = None
     sep = "," if "," in first else ";" if ";" in first else None
-    cells0 = [c.strip() for c in (first.split(sep) if sep else first.split())]
+    cells0 = _split(first, sep)
+    t_index: int | None = None
     if all(c[:1].isalpha() and not _is_number(c) for c in cells0):
         header = [h.lower() for h in cells0]
         missing = [c for c in columns if c not in header]
         if missing:
             raise TableError(f"{name} has no column {missing[0]!r} in its header (expected {', '.join(columns)})")
         index = [header.index(c) for c in columns]
+        t_index = next((header.index(c) for c in TIME_COLUMNS if c in header), None)
+        width = len(header)
         lines = lines[1:]
         if not lines:
             raise TableError(f"{name} has a header but no rows")
     else:
         index = list(range(len(columns)))
+        width = len(columns)
     out = np.empty((len(lines), len(columns)))
-    width = len(header) if header else len(columns)
+    times = np.empty(len(lines)) if t_index is not None else None
+    names = list(columns)
     for k, (row, line) in enumerate(lines):
-        cells = [c.strip() for c in (line.split(sep) if sep else line.split())]
+        cells = _split(line, sep)
         if len(cells) != width:
             raise TableError(f"{name} row {row} has {len(cells)} columns, expected {width}")
-        for j, col in zip(index, range(len(columns)), strict=True):
+        for col, j in enumerate(index + ([t_index] if t_index is not None else [])):
+            label = names[col] if col < len(names) else "time"
             try:
                 v = float(cells[j])
             except ValueError:
-                raise TableError(f"{name} row {row} column {columns[col]} is not a number: {cells[j]!r}") from None
+                raise TableError(f"{name} row {row} column {label} is not a number: {cells[j][:20]!r}") from None
             if not math.isfinite(v):
-                raise TableError(f"{name} row {row} column {columns[col]} is not finite: {cells[j]!r}")
-            out[k, col] = v
-    return out
+                raise TableError(f"{name} row {row} column {label} is not finite: {cells[j]!r}")
+            if col < len(names):
+                out[k, col] = v
+            else:
+                times[k] = v  # type: ignore[index]
+    return out, times
 
 
-def read_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> NDArray[np.float64]:
+def check_period(times: Array | None, dt_s: float, name: str = "table") -> None:
+    """A time column must advance by exactly dt_s per row (to 1 µs)."""
+    if times is None or len(times) < 2:
+        return
+    steps = np.diff(times)
+    bad = np.flatnonzero(np.abs(steps - dt_s) > 1e-6)
+    if bad.size:
+        k = int(bad[0])
+        raise TableError(
+            f"{name} row {k + 2} column time steps by {steps[k]:.6g} s where the period is {dt_s:g} s "
+            "(give the table's period with --dt)"
+        )
+
+
+def read_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> Array:
+    return read_timed_table(path, columns)[0]
+
+
+def read_timed_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> tuple[Array, Array | None]:
+    """A table file and its time column [s] if its header has one (else None)."""
     p = Path(path)
     try:
+        if p.stat().st_size > MAX_TABLE_BYTES:
+            raise TableError(f"{p.name} is larger than {MAX_TABLE_BYTES // (1024 * 1024)} MB")
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise TableError(f"no such file: {p}") from None
+    except IsADirectoryError:
+        raise TableError(f"{p} is a directory, not a table") from None
     except UnicodeDecodeError:
         raise TableError(f"{p.name} is not a text table") from None
-    return parse_table(text, columns, p.name)
+    return parse_timed_table(text, columns, p.name)
 
 
-def demo_profile() -> NDArray[np.float64]:
-    """The lab's T1 exercise (ref_cart_TRR15_CF1_VS1, 47.5 s at 100 Hz), shipped with the package."""
-    text = resources.files("controlcore").joinpath("data/ref_cart_TRR15_CF1_VS1.txt").read_text(encoding="utf-8")
-    return parse_table(text, POSE_COLUMNS, "ref_cart_TRR15_CF1_VS1.txt")
+def lab_table(key: str) -> Array:
+    """One of the lab's tables shipped with the package: "T1", "T2" or "T2_force" (dt = 0.01 s)."""
+    stem = LAB_TABLES[key]
+    raw = resources.files("controlcore").joinpath(f"data/{stem}.txt.gz").read_bytes()
+    columns = FORCE_COLUMNS if key.endswith("force") else POSE_COLUMNS
+    return parse_table(gzip.decompress(raw).decode("utf-8"), columns, f"{stem}.txt")

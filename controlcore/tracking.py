@@ -14,7 +14,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controlcore.interfaces import Robot
-from controlcore.kinematics import PoseIndices, check_pose, evaluate_pose, inverse_kinematics
+from controlcore.kinematics import PoseIndices, check_pose, evaluate_pose, inverse_kinematics, limit_violations
+from controlcore.kinematics import within_limits as kinematics_within_limits
 from controlcore.pdg import PDGController
 
 __all__ = ["TickRecord", "reference_lengths", "track", "validate_profile"]
@@ -41,8 +42,9 @@ class TickRecord:
         return self.indices.omega_min_deg < OMEGA_LIM_DEG or abs(self.indices.det_jd) < DET_JD_LIM
 
 
-def validate_profile(profile: Array) -> None:
-    """Raise ValueError naming the first row (1-based) that is not an assemblable pose."""
+def validate_profile(profile: Array, within_limits: bool = False) -> None:
+    """Raise ValueError naming the first row (1-based) that is not an assemblable pose, or (with
+    ``within_limits``) that leaves the actuator ranges or joint limits."""
     if profile.ndim != 2 or profile.shape[1] != 4 or len(profile) == 0:
         raise ValueError(f"a position profile has shape (N, 4) with N >= 1, got {profile.shape}")
     for row, y in enumerate(profile):
@@ -50,6 +52,11 @@ def validate_profile(profile: Array) -> None:
             check_pose(y)
         except ValueError as exc:
             raise ValueError(f"row {row + 1}: {exc}") from None
+    if within_limits:
+        ok = kinematics_within_limits(profile)
+        if not ok.all():
+            row = int(np.flatnonzero(~ok)[0])
+            raise ValueError(f"row {row + 1}: {limit_violations(profile[row])[0]}")
 
 
 def reference_lengths(profile: Array, dt_s: float) -> tuple[Array, Array]:

@@ -5,7 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controlcore.profiles import TableError, demo_profile, parse_table, read_table
+from controlcore.profiles import (
+    FORCE_COLUMNS,
+    LAB_TABLES,
+    TableError,
+    check_period,
+    lab_table,
+    parse_table,
+    parse_timed_table,
+    read_table,
+)
 
 
 def test_lab_files_read_as_tables(lab_dir):
@@ -16,8 +25,25 @@ def test_lab_files_read_as_tables(lab_dir):
     assert force.shape == (8001, 4) and not force.any()
 
 
-def test_shipped_demo_profile_is_the_lab_t1(lab_dir):
-    assert np.array_equal(demo_profile(), np.loadtxt(lab_dir / "ref_cart_TRR15_CF1_VS1.txt"))
+@pytest.mark.parametrize("key", sorted(LAB_TABLES))
+def test_shipped_tables_are_the_lab_files(lab_dir, key):
+    assert np.array_equal(lab_table(key), np.loadtxt(lab_dir / f"{LAB_TABLES[key]}.txt"))
+
+
+def test_time_column_must_step_by_the_period():
+    table, t = parse_timed_table("t,xm,zm,theta,psi\n0,0.05,0.7,0.1,0\n0.01,0.05,0.7,0.1,0\n0.03,0.05,0.7,0.1,0\n")
+    assert table.shape == (3, 4) and t.tolist() == [0.0, 0.01, 0.03]
+    with pytest.raises(TableError, match="row 3 column time steps by 0.02 s where the period is 0.01 s"):
+        check_period(t, 0.01)
+    check_period(np.arange(5) * 0.02, 0.02)
+    check_period(None, 0.01)
+
+
+def test_force_tables_have_their_own_columns():
+    f = parse_table("f_xm,f_zm,m_theta,m_psi\n1,2,3,4\n", FORCE_COLUMNS)
+    assert f.tolist() == [[1.0, 2.0, 3.0, 4.0]]
+    with pytest.raises(TableError, match="no column 'm_psi'"):
+        parse_table("f_xm,f_zm,m_theta\n1,2,3\n", FORCE_COLUMNS)
 
 
 def test_csv_with_header_in_any_column_order():

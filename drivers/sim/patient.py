@@ -20,6 +20,7 @@ __all__ = ["Patient", "PatientSpec"]
 
 Array = NDArray[np.float64]
 Vec4 = tuple[float, float, float, float]
+DOF_NAMES = ("xm", "zm", "theta", "psi")
 
 
 @dataclass(frozen=True)
@@ -51,6 +52,47 @@ class PatientSpec:
             stiffness=(50.0, 50.0, 2.0, 1.0),
             damping=(20.0, 20.0, 1.0, 0.5),
         )
+
+    @classmethod
+    def parse(cls, text: str) -> PatientSpec:
+        """From the command line: comma-separated ``none``, ``leg`` (a passive leg) and
+        ``push:DOF=PEAK@START-END`` (a push on xm, zm [N] or theta, psi [N·m] ramping from 0 at START s
+        to PEAK at END s, then held); e.g. ``leg,push:psi=20@5-65``.
+        """
+        leg = cls.relaxed_leg()
+        stiffness, damping = (0.0,) * 4, (0.0,) * 4
+        breakpoints: dict[float, list[float]] = {}
+        pushes: list[tuple[int, float, float, float]] = []
+        for raw in (p.strip() for p in text.split(",")):
+            if raw in ("", "none"):
+                continue
+            if raw == "leg":
+                stiffness, damping = leg.stiffness, leg.damping
+                continue
+            if not raw.startswith("push:") or "=" not in raw or "@" not in raw or "-" not in raw.split("@")[-1]:
+                raise ValueError(f"patient term {raw!r} is not none, leg or push:DOF=PEAK@START-END")
+            dof, rest = raw[5:].split("=", 1)
+            if dof not in DOF_NAMES:
+                raise ValueError(f"patient push DOF {dof!r} is not one of {', '.join(DOF_NAMES)}")
+            peak_s, window = rest.split("@", 1)
+            start_s, end_s = window.split("-", 1)
+            try:
+                peak, start, end = float(peak_s), float(start_s), float(end_s)
+            except ValueError:
+                raise ValueError(f"patient term {raw!r} needs numbers for PEAK, START and END") from None
+            if not (math.isfinite(peak) and math.isfinite(start) and math.isfinite(end) and 0.0 <= start < end):
+                raise ValueError(f"patient term {raw!r} needs finite numbers with 0 <= START < END")
+            pushes.append((DOF_NAMES.index(dof), peak, start, end))
+        for _, _, start, end in pushes:
+            breakpoints.setdefault(start, [0.0] * 4)
+            breakpoints.setdefault(end, [0.0] * 4)
+        times = sorted(breakpoints)
+        for dof, peak, start, end in pushes:
+            for t in times:
+                frac = min(1.0, max(0.0, (t - start) / (end - start)))
+                breakpoints[t][dof] += frac * peak
+        script = tuple((t, tuple(breakpoints[t])) for t in times)
+        return cls(script=script, stiffness=stiffness, damping=damping)  # type: ignore[arg-type]
 
     @classmethod
     def relaxed_leg(cls) -> PatientSpec:
