@@ -33,7 +33,7 @@ def test_shipped_tables_are_the_lab_files(lab_dir, key):
 def test_time_column_must_step_by_the_period():
     table, t = parse_timed_table("t,xm,zm,theta,psi\n0,0.05,0.7,0.1,0\n0.01,0.05,0.7,0.1,0\n0.03,0.05,0.7,0.1,0\n")
     assert table.shape == (3, 4) and t.tolist() == [0.0, 0.01, 0.03]
-    with pytest.raises(TableError, match="row 3 column time steps by 0.02 s where the period is 0.01 s"):
+    with pytest.raises(TableError, match=r"row 3 column time steps by 0\.02 s where the period is 0\.01 s"):
         check_period(t, 0.01)
     check_period(np.arange(5) * 0.02, 0.02)
     check_period(None, 0.01)
