@@ -27,7 +27,7 @@ from controlcore.dmp import DMP, design_msd
 from controlcore.dynamics import BodyParams, platform_wrench_to_pose
 from controlcore.evader import Evader, EvaderParams
 from controlcore.force_profile import ForceProfile, admittance_error
-from controlcore.kinematics import PAPER_GEOMETRY, Geometry, PoseIndices, evaluate_pose, omega_min_at
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry, PoseIndices, evaluate_pose, omega_min_many
 from controlcore.pdg import PDGController, PDGGains
 from controlcore.tracking import reference_lengths
 
@@ -169,11 +169,11 @@ class Controller:
         return TickOutput(
             tau=tau,
             q_ref=q_ref,
-            qd_ref=qd_ref.copy(),
+            qd_ref=qd_ref,
             indices=ind,
-            f_eva=f_eva.copy(),
+            f_eva=f_eva,
             f_adm=f_adm,
-            f_h=f_h.copy(),
+            f_h=f_h,
             f_meas=f_meas,
             evader_active=cfg.evader_enabled and self.evader.active,
             sing_pin=sing_pin,
@@ -181,13 +181,16 @@ class Controller:
             progress=min(1.0, self.dmp.n / (self.rows - 1)),
         )
 
-    def _scorer(self, m: Measurement, jd: Array, f_adm: Array):
+    def _scorer(self, m: Measurement, jd: Array, f_adm: Array):  # noqa: ANN202
+        """The evader's look-ahead: next DMP reference per candidate, its pose to first order, Omega_min."""
         steps, geom, lo, hi = self.config.lookahead_steps, self.config.geom, self._q_lo, self._q_hi
 
         def score(candidates: Array) -> tuple[Array, Array]:
-            q_next = self.dmp.lookahead(candidates + f_adm, steps)
+            gain = self.dmp.coupling_gain(steps)
+            q_free = self.dmp.free_response(steps) + gain * f_adm
+            q_next = q_free + gain * candidates
             inside = np.all((q_next >= lo) & (q_next <= hi), axis=1)
             y_next = m.y + np.linalg.solve(jd, (q_next - m.q).T).T
-            return inside, np.array([omega_min_at(y, geom) for y in y_next])
+            return inside, np.array(omega_min_many(y_next, geom))
 
         return score

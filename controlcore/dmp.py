@@ -160,9 +160,10 @@ class PhaseBasis:
         i0 = round(-math.log(x) * self.tau_s / (self.alpha_x * self.spacing_s))
         lo = min(max(0, i0 - WINDOW), self.centers.size - 1)
         hi = min(self.centers.size, max(lo + 1, i0 + WINDOW + 1))
-        psi = np.exp(-self.widths[lo:hi] * (x - self.centers[lo:hi]) ** 2)
-        s = psi.sum()
-        return (psi @ weights[lo:hi]) * (x / s) if s > 0.0 else np.zeros(weights.shape[1])
+        arg = self.widths[lo:hi] * (x - self.centers[lo:hi]) ** 2
+        # shifted by the smallest exponent so the normalising sum is >= 1 even far past the last centre
+        psi = np.exp(arg.min() - arg)
+        return (psi @ weights[lo:hi]) * (x / psi.sum())
 
 
 class DMP:
@@ -200,9 +201,15 @@ class DMP:
         m, d, k = (np.broadcast_to(a, (n_dof,)).astype(float) for a in (self.design.m, self.design.d, self.design.k))
         self.m_, self.d_, self.k_ = m, d, k
         self.phi_, self.gamma_ = zoh_msd(MSDDesign(m, d, k), self.dt_s)
+        # contiguous per-DOF coefficients for the tick: [y, v] <- Phi [y, v] + Gamma u
+        self._p00, self._p01 = self.phi_[:, 0, 0].copy(), self.phi_[:, 0, 1].copy()
+        self._p10, self._p11 = self.phi_[:, 1, 0].copy(), self.phi_[:, 1, 1].copy()
+        self._g0, self._g1 = self.gamma_[:, 0].copy(), self.gamma_[:, 1].copy()
+        self._gains: dict[int, Array] = {}
         self.tau_ = (yd.shape[0] - 1) * self.dt_s
         self.y0_ = yd[0].copy()
         self.goal_ = yd[-1].copy()
+        self._kg = k * self.goal_
         self.basis_ = PhaseBasis.for_duration(self.tau_, self.dt_s, self.alpha_x, self.n_basis)
         self.decay_ = self.basis_.decay
         vel = np.gradient(yd, self.dt_s, axis=0)
@@ -230,35 +237,46 @@ class DMP:
         if not self.fitted_:
             raise RuntimeError("the DMP has not been fitted to a demonstration")
 
-    def _input(self, x: float, f_c: Array) -> Array:
-        return self.k_ * self.goal_ + self.forcing(x) + f_c
-
     def step(self, f_c: ArrayLike | None = None) -> Array:
         """Advance one period under coupling f_C (held over the period); returns the new position."""
-        u = self._input(self.x, np.zeros_like(self.y) if f_c is None else np.asarray(f_c, dtype=float))
-        phi, gam = self.phi_, self.gamma_
-        y = phi[:, 0, 0] * self.y + phi[:, 0, 1] * self.v + gam[:, 0] * u
-        self.v = phi[:, 1, 0] * self.y + phi[:, 1, 1] * self.v + gam[:, 1] * u
-        self.y = y
+        u = self._kg + self.basis_.evaluate(self.weights_, self.x)
+        if f_c is not None:
+            u = u + f_c
+        y, v = self.y, self.v
+        self.y = self._p00 * y + self._p01 * v + self._g0 * u
+        self.v = self._p10 * y + self._p11 * v + self._g1 * u
         self.x *= self.decay_
         self.n += 1
         return self.y
 
     def lookahead(self, f_c: ArrayLike, steps: int = 1) -> Array:
-        """Positions after ``steps`` periods under each coupling in ``f_c`` (..., n), state untouched."""
-        fc = np.asarray(f_c, dtype=float)
-        phi, gam = self.phi_, self.gamma_
-        y = np.broadcast_to(self.y, fc.shape).copy()
-        v = np.broadcast_to(self.v, fc.shape).copy()
-        x = self.x
+        """Positions after ``steps`` periods under each coupling in ``f_c`` (..., n), state untouched.
+
+        A constant coupling adds linearly to the free response (the MSD is linear, the forcing term
+        depends on the phase only): y_k(f_C) = y_k(0) + G_k f_C with G_k the k-step response to a unit
+        coupling, so the candidates cost one free run.
+        """
+        return self.free_response(steps) + self.coupling_gain(steps) * np.asarray(f_c, dtype=float)
+
+    def free_response(self, steps: int = 1) -> Array:
+        """Position after ``steps`` periods with no coupling, from the current state (untouched)."""
+        y, v, x = self.y, self.v, self.x
         for _ in range(steps):
-            u = self._input(x, fc)
-            y, v = (
-                phi[:, 0, 0] * y + phi[:, 0, 1] * v + gam[:, 0] * u,
-                phi[:, 1, 0] * y + phi[:, 1, 1] * v + gam[:, 1] * u,
-            )
+            u = self._kg + self.basis_.evaluate(self.weights_, x)
+            y, v = self._p00 * y + self._p01 * v + self._g0 * u, self._p10 * y + self._p11 * v + self._g1 * u
             x *= self.decay_
         return y
+
+    def coupling_gain(self, steps: int = 1) -> Array:
+        """G_k (n,): the position change after ``steps`` periods per unit constant coupling, from rest."""
+        gain = self._gains.get(steps)
+        if gain is None:
+            y = np.zeros_like(self._g0)
+            v = np.zeros_like(self._g0)
+            for _ in range(steps):
+                y, v = self._p00 * y + self._p01 * v + self._g0, self._p10 * y + self._p11 * v + self._g1
+            gain = self._gains[steps] = y
+        return gain
 
     def rollout(self, steps: int | None = None, f_c: ArrayLike | None = None) -> Array:
         """Positions over ``steps`` periods (default: the demonstration's length) from a reset copy."""

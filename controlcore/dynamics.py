@@ -87,19 +87,37 @@ def mass_matrix(y: ArrayLike, body: BodyParams) -> Array:
 
 
 def gravity_force(y: ArrayLike, body: BodyParams) -> Array:
-    """W_g(y): the generalized force of gravity on the body [N, N, N·m, N·m]."""
-    a, _, _ = _com_jacobians(np.asarray(y, dtype=float), body)
-    return a.T @ np.array([0.0, 0.0, -body.mass_kg * GRAVITY_M_S2])
+    """W_g(y): the generalized force of gravity on the body [N, N, N·m, N·m].
+
+    W_g = A^T (0, 0, -m g) with A = d p_G / dy: only A's z row matters, (0, 1, -r_x, n_x r_y) with
+    r = R c the CoM offset in {F} (see _com_jacobians).
+    """
+    th, ps = float(y[2]), float(y[3])  # type: ignore[index]
+    ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    cx, cy, cz = body.com_m
+    rx = ct * cp * cx - ct * sp * cy + st * cz
+    ry = sp * cx + cp * cy
+    mg = body.mass_kg * GRAVITY_M_S2
+    return np.array([0.0, -mg, mg * rx, -mg * st * ry])
 
 
 def platform_wrench_to_pose(wrench_m: ArrayLike, y: ArrayLike) -> Array:
-    """A wrench (f [N]; m [N·m] about Om) in the platform frame {M} -> generalized force W (4,)."""
-    w = np.asarray(wrench_m, dtype=float)
-    yy = np.asarray(y, dtype=float)
-    rot = rotation(yy[2], yy[3])
-    f = rot @ w[:3]
-    m = rot @ w[3:]
-    return np.array([f[0], f[2], m[1], m @ rot[:, 2]])
+    """A wrench (f [N]; m [N·m] about Om) in the platform frame {M} -> generalized force W (4,).
+
+    W = (f_x, f_z, m . e_y, m . n) of the wrench rotated into {F}; n = R e_z.
+    """
+    fx, fy, fz, mx, my, mz = (float(v) for v in wrench_m)  # type: ignore[union-attr]
+    th, ps = float(y[2]), float(y[3])  # type: ignore[index]
+    ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    # rows of R = Ry(theta) Rz(psi) (kinematics.md sec. 2.2); n . R m = (R^T n) . m = e_z . m
+    return np.array(
+        [
+            ct * cp * fx - ct * sp * fy + st * fz,
+            -st * cp * fx + st * sp * fy + ct * fz,
+            sp * mx + cp * my,
+            mz,
+        ]
+    )
 
 
 def pose_to_platform_wrench(force: ArrayLike, y: ArrayLike) -> Array:

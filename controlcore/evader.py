@@ -95,28 +95,39 @@ class Evader:
             self.force = self.directions * (p.ki * (self.int_omega + self.int_det))
             self.pair = None
             return self.force
-        limbs = list(pair)
-        mag = np.zeros(2)
+        i, j = pair
+        dt, ki = p.dt_s, p.ki
+        mag_i = mag_j = 0.0
         for integ, e, de, on in ((self.int_omega, e_om, de_om, on_om), (self.int_det, e_j, de_j, on_j)):
             if on:
-                integ[limbs] += e * p.dt_s
-                mag += p.kp * e + p.kd * de + p.ki * integ[limbs]
+                v_i, v_j = integ[i] + e * dt, integ[j] + e * dt
+                pd = p.kp * e + p.kd * de
+                mag_i += pd + ki * v_i
+                mag_j += pd + ki * v_j
             else:
-                integ[limbs] = np.maximum(integ[limbs] + e * p.dt_s, 0.0)
-                mag += p.ki * integ[limbs]
-        np.maximum(mag, 0.0, out=mag)
-        candidates = np.repeat(self.force[None, :], 4, axis=0)
-        candidates[:, limbs] = DIRECTIONS * mag
+                v_i, v_j = max(integ[i] + e * dt, 0.0), max(integ[j] + e * dt, 0.0)
+                mag_i += ki * v_i
+                mag_j += ki * v_j
+            integ[i], integ[j] = v_i, v_j
+        mag_i, mag_j = max(mag_i, 0.0), max(mag_j, 0.0)
+        candidates = np.empty((4, 4))
+        candidates[:] = self.force
+        candidates[:, i] = DIRECTIONS[:, 0] * mag_i
+        candidates[:, j] = DIRECTIONS[:, 1] * mag_j
         inside, omega = score(candidates)
-        value = np.where(inside, omega, -np.inf) if inside.any() else omega
-        best = int(np.argmax(value))
-        current = int(np.flatnonzero((DIRECTIONS == self.directions[limbs]).all(axis=1))[0])
+        if inside.any():
+            value = [float(o) if ok else -math.inf for o, ok in zip(omega.tolist(), inside.tolist(), strict=True)]
+        else:
+            value = omega.tolist()
+        best = max(range(4), key=value.__getitem__)
+        d_i, d_j = self.directions[i], self.directions[j]
+        current = (0 if d_j > 0 else 1) if d_i > 0 else (2 if d_j > 0 else 3)
         if value[current] >= value[best]:
             best = current  # ties (e.g. a zero magnitude) keep the directions already in use
-        new_dirs = DIRECTIONS[best]
-        if self.pair == pair and np.any(self.directions[limbs] != new_dirs):
+        new_i, new_j = DIRECTIONS[best]
+        if self.pair == pair and (new_i != d_i or new_j != d_j):
             self.flips += 1
-        self.directions[limbs] = new_dirs
+        self.directions[i], self.directions[j] = new_i, new_j
         self.force = candidates[best]
         self.pair = pair
         return self.force

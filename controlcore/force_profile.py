@@ -36,11 +36,14 @@ class ForceProfile:
         if not np.all(np.isfinite(f)):
             raise ValueError("the force table holds non-finite values")
         self.weights_ = self.basis.fit(f)
+        self._zero = np.zeros(f.shape[1]) if not self.weights_.any() else None
         return self
 
     def reference(self, x: float) -> Array:
         if self.weights_ is None:
             raise RuntimeError("the force profile has not been fitted")
+        if self._zero is not None:
+            return self._zero  # an all-zero table (the lab's T2): nothing to evaluate
         return self.basis.evaluate(self.weights_, x)
 
 

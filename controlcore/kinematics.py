@@ -43,6 +43,7 @@ __all__ = [
     "omega_angles",
     "omega_min",
     "omega_min_at",
+    "omega_min_many",
     "ots",
     "ots_nullspace",
     "passive_angles",
@@ -424,24 +425,25 @@ def _ik_jd_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ..
     ax0, ay0, az0, bx0, by0, bz0, cx0, cy0, cz0, ds, pax, pay, pbx, pby, pcx, pcy = g
     ct, st, cp, sp = math.cos(y2), math.sin(y2), math.cos(y3), math.sin(y3)
     q = [0.0, 0.0, 0.0, 0.0]
-    jd = [[0.0] * 4 for _ in range(4)]
-    for i, (px, py, bx, by, bz) in enumerate(
-        ((pax, pay, ax0, ay0, az0), (pbx, pby, bx0, by0, bz0), (pcx, pcy, cx0, cy0, cz0))
+    jd = [None, None, None, None]
+    for i, px, py, bx, by, bz in (
+        (0, pax, pay, ax0, ay0, az0),
+        (1, pbx, pby, bx0, by0, bz0),
+        (2, pcx, pcy, cx0, cy0, cz0),
     ):
         u = px * cp - py * sp
-        w = px * sp + py * cp
-        rx, ry, rz = u * ct, w, -u * st
+        ry = px * sp + py * cp
+        rx, rz = u * ct, -u * st
         dx, dy, dz = y0 + rx - bx, ry - by, y1 + rz - bz
         qi = math.sqrt(dx * dx + dy * dy + dz * dz)
-        zx, zy, zz = dx / qi, dy / qi, dz / qi
-        mx, my, mz = ry * zz - rz * zy, rz * zx - rx * zz, rx * zy - ry * zx
+        inv = 1.0 / qi
+        zx, zy, zz = dx * inv, dy * inv, dz * inv
         q[i] = qi
-        row = jd[i]
-        row[0], row[1], row[2], row[3] = zx, zz, my, mx * st + mz * ct
+        jd[i] = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
     dx, dz = y0 - ds, y1
     q4 = math.sqrt(dx * dx + dz * dz)
     q[3] = q4
-    jd[3][0], jd[3][1] = dx / q4, dz / q4
+    jd[3] = [dx / q4, dz / q4, 0.0, 0.0]
     return q, jd
 
 
@@ -452,26 +454,33 @@ def lengths_and_jacobian(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> tuple
     return np.array(q), np.array(jd)
 
 
-def _det3(a: float, b: float, c: float, d: float, e: float, f: float, g: float, h: float, k: float) -> float:
-    return a * (e * k - f * h) - b * (d * k - f * g) + c * (d * h - e * g)
-
-
 def _adj_rows23_det(jd: list) -> tuple[list, list, float]:
-    """Rows 2 and 3 of adj(J_D) and det J_D; exploits J_D[3, 2] = J_D[3, 3] = 0."""
-    r0, r1, r2, r3 = jd
-    a = [0.0] * 4
-    b = [0.0] * 4
-    rows = (r0, r1, r2, r3)
-    for i in range(4):
-        o = [rows[k] for k in range(4) if k != i]
-        s = -1.0 if i % 2 else 1.0
-        # adj[k, i] = (-1)^(i+k) minor(i, k); k = 2 drops column 2, k = 3 drops column 3.
-        a[i] = s * _det3(o[0][0], o[0][1], o[0][3], o[1][0], o[1][1], o[1][3], o[2][0], o[2][1], o[2][3])
-        b[i] = -s * _det3(o[0][0], o[0][1], o[0][2], o[1][0], o[1][1], o[1][2], o[2][0], o[2][1], o[2][2])
-    # det by the last row: only columns 0 and 1 are non-zero there.
-    c30 = -_det3(r0[1], r0[2], r0[3], r1[1], r1[2], r1[3], r2[1], r2[2], r2[3])
-    c31 = _det3(r0[0], r0[2], r0[3], r1[0], r1[2], r1[3], r2[0], r2[2], r2[3])
-    return a, b, r3[0] * c30 + r3[1] * c31
+    """Rows 2 and 3 of adj(J_D) and det J_D, unrolled with J_D[3, 2] = J_D[3, 3] = 0.
+
+    adj[k, i] = (-1)^(i+k) minor(i, k); every minor is built from the 2x2 determinants of two of the
+    first three rows, computed once.
+    """
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, _, _) = jd
+    # rows 1, 2
+    x01, x02, x03 = b0 * c1 - b1 * c0, b0 * c2 - b2 * c0, b0 * c3 - b3 * c0
+    x12, x13, x23 = b1 * c2 - b2 * c1, b1 * c3 - b3 * c1, b2 * c3 - b3 * c2
+    # rows 0, 2 and rows 0, 1
+    u02, u03, u12, u13 = a0 * c2 - a2 * c0, a0 * c3 - a3 * c0, a1 * c2 - a2 * c1, a1 * c3 - a3 * c1
+    w02, w03, w12, w13 = a0 * b2 - a2 * b0, a0 * b3 - a3 * b0, a1 * b2 - a2 * b1, a1 * b3 - a3 * b1
+    a = [
+        d0 * x13 - d1 * x03,
+        -(d0 * u13 - d1 * u03),
+        d0 * w13 - d1 * w03,
+        -(a0 * x13 - a1 * x03 + a3 * x01),
+    ]
+    b = [
+        -(d0 * x12 - d1 * x02),
+        d0 * u12 - d1 * u02,
+        -(d0 * w12 - d1 * w02),
+        a0 * x12 - a1 * x02 + a2 * x01,
+    ]
+    det = -d0 * (a1 * x23 - a2 * x13 + a3 * x12) + d1 * (a0 * x23 - a2 * x03 + a3 * x02)
+    return a, b, det
 
 
 def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
@@ -502,17 +511,28 @@ def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
 def omega_min_at(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> float:
     """Omega_min [deg] alone at one pose, the cheapest path (for look-ahead candidates); NaN counts as 0."""
     y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
-    _, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
+    return _omega_min_scalar(y0, y1, y2, y3, geom._scalars)
+
+
+def omega_min_many(poses: Array, geom: Geometry = PAPER_GEOMETRY) -> list[float]:
+    """omega_min_at for each row of a small (K, 4) array of poses."""
+    g = geom._scalars
+    return [_omega_min_scalar(y0, y1, y2, y3, g) for y0, y1, y2, y3 in poses.tolist()]
+
+
+def _omega_min_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ...]) -> float:
+    _, jd = _ik_jd_scalar(y0, y1, y2, y3, g)
     a, b, _ = _adj_rows23_det(jd)
-    best = math.inf
+    # the smallest angle is the smallest |cross| / |dot|: one atan2 at the end
+    best_c, best_d = 1.0, 0.0
     for i, j in OMEGA_PAIRS:
-        ni, nj = a[i] * a[i] + b[i] * b[i], a[j] * a[j] + b[j] * b[j]
-        if ni == 0.0 or nj == 0.0:
+        ai, bi, aj, bj = a[i], b[i], a[j], b[j]
+        if (ai == 0.0 and bi == 0.0) or (aj == 0.0 and bj == 0.0):
             return 0.0
-        val = math.atan2(abs(a[i] * b[j] - b[i] * a[j]), abs(a[i] * a[j] + b[i] * b[j]))
-        if val < best:
-            best = val
-    return math.degrees(best)
+        c, d = abs(ai * bj - bi * aj), abs(ai * aj + bi * bj)
+        if c * best_d < best_c * d:
+            best_c, best_d = c, d
+    return math.degrees(math.atan2(best_c, best_d))
 
 
 def _solve4(m: list, r: list) -> list:
