@@ -181,7 +181,7 @@ class Controller:
             progress=min(1.0, self.dmp.n / (self.rows - 1)),
         )
 
-    def _scorer(self, m: Measurement, jd: Array, f_adm: Array):  # noqa: ANN202
+    def _scorer(self, m: Measurement, jd: Array, f_adm: Array):
         """The evader's look-ahead: next DMP reference per candidate, its pose to first order, Omega_min."""
         steps, geom, lo, hi = self.config.lookahead_steps, self.config.geom, self._q_lo, self._q_hi
 

@@ -21,6 +21,8 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from controlcore.linalg4 import solve4
+
 __all__ = [
     "LAB_START_POSE",
     "OMEGA_PAIRS",
@@ -38,6 +40,7 @@ __all__ = [
     "inverse_kinematics",
     "jacobian",
     "lengths_and_jacobian",
+    "lengths_and_jacobian_floats",
     "limb_normal_angles",
     "limit_violations",
     "omega_angles",
@@ -447,6 +450,13 @@ def _ik_jd_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ..
     return q, jd
 
 
+def lengths_and_jacobian_floats(
+    y0: float, y1: float, y2: float, y3: float, geom: Geometry = PAPER_GEOMETRY
+) -> tuple[list[float], list[list[float]]]:
+    """q and J_D at one pose as plain lists (for integrators that stay in Python floats)."""
+    return _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
+
+
 def lengths_and_jacobian(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> tuple[Array, Array]:
     """q (4,) [m] and J_D (4, 4) at one pose, by the scalar fast path (for loops and the plant)."""
     y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
@@ -535,33 +545,6 @@ def _omega_min_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float
     return math.degrees(math.atan2(best_c, best_d))
 
 
-def _solve4(m: list, r: list) -> list:
-    """Solve m x = r for a 4x4 system by Gaussian elimination with partial pivoting (plain floats)."""
-    a = [m[0] + [r[0]], m[1] + [r[1]], m[2] + [r[2]], m[3] + [r[3]]]
-    for c in range(4):
-        p, best = c, abs(a[c][c])
-        for k in range(c + 1, 4):
-            v = abs(a[k][c])
-            if v > best:
-                p, best = k, v
-        if best == 0.0:
-            raise ZeroDivisionError
-        if p != c:
-            a[c], a[p] = a[p], a[c]
-        piv = a[c]
-        inv = 1.0 / piv[c]
-        for k in range(c + 1, 4):
-            rk = a[k]
-            f = rk[c] * inv
-            for j in range(c + 1, 5):
-                rk[j] -= f * piv[j]
-    x3 = a[3][4] / a[3][3]
-    x2 = (a[2][4] - a[2][3] * x3) / a[2][2]
-    x1 = (a[1][4] - a[1][2] * x2 - a[1][3] * x3) / a[1][1]
-    x0 = (a[0][4] - a[0][1] * x1 - a[0][2] * x2 - a[0][3] * x3) / a[0][0]
-    return [x0, x1, x2, x3]
-
-
 def forward_kinematics(
     q: ArrayLike,
     guess: ArrayLike = LAB_START_POSE,
@@ -607,7 +590,7 @@ def forward_kinematics(
         if it == max_iter:
             break
         try:
-            step = _solve4(jd, res)
+            step = solve4(jd, res)
         except ZeroDivisionError:
             raise FKError("forward kinematics met a singular J_D (Type II singularity)") from None
         yv = [yv[i] - step[i] for i in range(4)]

@@ -76,7 +76,7 @@ class SimRobot:
         self._mocap_period = 1.0 / c.mocap_rate_hz
         self._next_mocap = 0.0
         self._pose = PoseSample(0.0, self._plant.y.copy())
-        self._w_patient = np.zeros(4)
+        self._w_patient = [0.0, 0.0, 0.0, 0.0]
         self._sample_sensors()
 
     @property
@@ -89,9 +89,9 @@ class SimRobot:
         if n < 1 or abs(n * self.config.plant.step_s - dt_s) > 1e-9:
             raise ValueError(f"dt_s = {dt_s} s is not a whole number of {self.config.plant.step_s} s plant steps")
         plant = self._plant
-        tau = np.zeros(4) if plant.braked else self._tau
+        tau = [0.0] * 4 if plant.braked else self._tau.tolist()
         for _ in range(n):
-            self._w_patient = self._patient.force(plant.t_s, plant.y, plant.yd)
+            self._w_patient = self._patient.force(plant.t_s, plant._y, plant._v)
             plant.step(tau, self._w_patient)
             self._sample_sensors()
 
@@ -160,4 +160,4 @@ class SimRobot:
 
     def patient_force(self) -> Array:
         """The true generalized force the patient applies now (tests and metrics only)."""
-        return self._w_patient.copy()
+        return np.array(self._w_patient)

@@ -9,6 +9,7 @@ as a therapist tares the sensor with the leg strapped in.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from itertools import pairwise
@@ -103,21 +104,26 @@ class PatientSpec:
 class Patient:
     def __init__(self, spec: PatientSpec, y_start: ArrayLike) -> None:
         self.spec = spec
-        self._t = np.array([t for t, _ in spec.script])
-        self._w = np.array([w for _, w in spec.script]).reshape(-1, 4)
-        self._k = np.array(spec.stiffness)
-        self._d = np.array(spec.damping)
-        self._rest = np.array(spec.rest_pose if spec.rest_pose is not None else y_start, dtype=float)
+        self._t = [t for t, _ in spec.script]
+        self._w = [list(w) for _, w in spec.script]
+        self._k = list(spec.stiffness)
+        self._d = list(spec.damping)
+        self._rest = [float(v) for v in (spec.rest_pose if spec.rest_pose is not None else np.asarray(y_start))]
 
-    def active(self, t_s: float) -> Array:
-        """The scripted push at time t_s."""
-        if self._t.size == 0 or t_s < self._t[0]:
-            return np.zeros(4)
-        if t_s >= self._t[-1]:
-            return self._w[-1].copy()
-        k = int(np.searchsorted(self._t, t_s, side="right")) - 1
-        a = (t_s - self._t[k]) / (self._t[k + 1] - self._t[k])
-        return (1.0 - a) * self._w[k] + a * self._w[k + 1]
+    def active(self, t_s: float) -> list[float]:
+        """The scripted push at time t_s (piecewise linear, held after the last breakpoint)."""
+        ts = self._t
+        if not ts or t_s < ts[0]:
+            return [0.0, 0.0, 0.0, 0.0]
+        if t_s >= ts[-1]:
+            return list(self._w[-1])
+        k = bisect.bisect_right(ts, t_s) - 1
+        a = (t_s - ts[k]) / (ts[k + 1] - ts[k])
+        w0, w1 = self._w[k], self._w[k + 1]
+        return [w0[i] + a * (w1[i] - w0[i]) for i in range(4)]
 
-    def force(self, t_s: float, y: Array, yd: Array) -> Array:
-        return self.active(t_s) - self._k * (y - self._rest) - self._d * yd
+    def force(self, t_s: float, y: list[float], yd: list[float]) -> list[float]:
+        """W_ext [N, N, N·m, N·m] at time t_s, pose y and rate yd."""
+        w = self.active(t_s)
+        k, d, rest = self._k, self._d, self._rest
+        return [w[i] - k[i] * (y[i] - rest[i]) - d[i] * yd[i] for i in range(4)]

@@ -35,7 +35,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controlcore.dynamics import BodyParams, gravity_force, mass_matrix
-from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian_floats
+from controlcore.linalg4 import solve_spd4
 
 __all__ = ["Plant", "PlantParams"]
 
@@ -80,54 +81,99 @@ class PlantParams:
 
 
 class Plant:
-    """The plant's true state; only the simulated driver may read it."""
+    """The plant's true state; only the simulated driver may read it.
+
+    The step runs in plain floats: at 4 DOFs numpy's per-call overhead would cost more than the
+    arithmetic, and the plant takes ten steps per control period.
+    """
 
     def __init__(self, params: PlantParams, y0: ArrayLike) -> None:
         self.p = params
-        self.y = np.array(y0, dtype=float)
-        self.yd = np.zeros(4)
+        self._y = [float(v) for v in np.asarray(y0, dtype=float)]
+        self._v = [0.0, 0.0, 0.0, 0.0]
         self.t_s = 0.0
         self.braked = False
-        self._q_lock = np.zeros(4)
+        self._q_lock = [0.0, 0.0, 0.0, 0.0]
         self._steps = 0
-        self._m_act = np.full(4, params.actuator_inertia_kg)
-        self._q_lo = np.array(params.geom.q_min) - params.end_stop_margin_m
-        self._q_hi = np.array(params.geom.q_max) + params.end_stop_margin_m
-        self._d_y = np.diag(params.platform_damping)
+        self._q_lo = [v - params.end_stop_margin_m for v in params.geom.q_min]
+        self._q_hi = [v + params.end_stop_margin_m for v in params.geom.q_max]
         self._refresh_body()
-        self.end_stop = np.zeros(4, dtype=bool)
+        self.end_stop = [False, False, False, False]
+
+    @property
+    def y(self) -> Array:
+        """Pose [m, m, rad, rad]."""
+        return np.array(self._y)
+
+    @property
+    def yd(self) -> Array:
+        """Pose rates [m/s, m/s, rad/s, rad/s]."""
+        return np.array(self._v)
 
     def _refresh_body(self) -> None:
-        self._m_y = mass_matrix(self.y, self.p.body)
-        self._w_g = gravity_force(self.y, self.p.body)
+        m_y = mass_matrix(self._y, self.p.body)
+        self._m_y = m_y.tolist()
+        self._m_yd = (m_y + self.p.step_s * np.diag(self.p.platform_damping)).tolist()
+        self._w_g = gravity_force(self._y, self.p.body).tolist()
 
     def set_brake(self, on: bool) -> None:
         if on and not self.braked:
-            self._q_lock = lengths_and_jacobian(self.y, self.p.geom)[0]
+            self._q_lock = lengths_and_jacobian_floats(*self._y, self.p.geom)[0]
         self.braked = on
 
-    def step(self, tau_n: Array, w_ext: Array) -> None:
+    def step(self, tau_n: list[float], w_ext: list[float]) -> None:
         """Advance one fixed step under actuator forces tau [N] and external generalized force W_ext."""
         p, h = self.p, self.p.step_s
         if self._steps % p.body_update_steps == 0:
             self._refresh_body()
         self._steps += 1
-        q, jd = lengths_and_jacobian(self.y, p.geom)
-        # Joint-space diagonal terms, combined so one product builds the whole left-hand side.
-        w_q = self._m_act + h * p.actuator_friction_n_s_per_m
-        f_q = np.zeros(4) if self.braked else tau_n.copy()
+        y, v = self._y, self._v
+        q, jd = lengths_and_jacobian_floats(y[0], y[1], y[2], y[3], p.geom)
+        # Joint-space diagonal terms w (inertia + h damping + h^2 stiffness) and forces f, per actuator.
+        w0 = p.actuator_inertia_kg + h * p.actuator_friction_n_s_per_m
         if self.braked:
-            w_q = w_q + (h * p.brake_damping_n_s_per_m + h * h * p.brake_stiffness_n_per_m)
-            f_q -= p.brake_stiffness_n_per_m * (q - self._q_lock)
-        lo, hi = q < self._q_lo, q > self._q_hi
-        self.end_stop = lo | hi
-        if self.end_stop.any():
-            w_q = w_q + self.end_stop * (h * p.end_stop_damping_n_s_per_m + h * h * p.end_stop_stiffness_n_per_m)
-            over = np.where(lo, q - self._q_lo, 0.0) + np.where(hi, q - self._q_hi, 0.0)
-            f_q -= p.end_stop_stiffness_n_per_m * over
-        jt = jd.T
-        lhs = self._m_y + h * self._d_y + (jt * w_q) @ jd
-        rhs = self._m_y @ self.yd + jt @ (self._m_act * (jd @ self.yd) + h * f_q) + h * (w_ext + self._w_g)
-        self.yd = np.linalg.solve(lhs, rhs)
-        self.y = self.y + h * self.yd
+            kb = p.brake_stiffness_n_per_m
+            w = [w0 + h * p.brake_damping_n_s_per_m + h * h * kb] * 4
+            f = [-kb * (q[i] - self._q_lock[i]) for i in range(4)]
+        else:
+            w = [w0] * 4
+            f = [float(t) for t in tau_n]
+        ks = p.end_stop_stiffness_n_per_m
+        for i in range(4):
+            over = (
+                q[i] - self._q_hi[i] if q[i] > self._q_hi[i] else q[i] - self._q_lo[i] if q[i] < self._q_lo[i] else 0.0
+            )
+            self.end_stop[i] = over != 0.0
+            if over != 0.0:
+                w[i] += h * p.end_stop_damping_n_s_per_m + h * h * ks
+                f[i] -= ks * over
+        m_act = p.actuator_inertia_kg
+        # g_i = m_act (J v)_i + h f_i: the actuators' momentum and impulse, mapped back by J^T below.
+        g = [m_act * (r[0] * v[0] + r[1] * v[1] + r[2] * v[2] + r[3] * v[3]) + h * f[i] for i, r in enumerate(jd)]
+        m_y, m_yd, w_g = self._m_y, self._m_yd, self._w_g
+        j0, j1, j2, j3 = jd
+        w0_, w1_, w2_, w3_ = w
+        # lhs = M_y + h D_y + J^T diag(w) J, symmetric positive definite: the upper triangle suffices.
+        lhs = [[0.0] * 4 for _ in range(4)]
+        for r in range(4):
+            a0, a1, a2, a3 = w0_ * j0[r], w1_ * j1[r], w2_ * j2[r], w3_ * j3[r]
+            row, mrow = lhs[r], m_yd[r]
+            for c in range(r, 4):
+                row[c] = mrow[c] + a0 * j0[c] + a1 * j1[c] + a2 * j2[c] + a3 * j3[c]
+        g0, g1, g2, g3 = g
+        rhs = [
+            m_y[r][0] * v[0]
+            + m_y[r][1] * v[1]
+            + m_y[r][2] * v[2]
+            + m_y[r][3] * v[3]
+            + j0[r] * g0
+            + j1[r] * g1
+            + j2[r] * g2
+            + j3[r] * g3
+            + h * (w_ext[r] + w_g[r])
+            for r in range(4)
+        ]
+        v = solve_spd4(lhs, rhs)
+        self._v = v
+        self._y = [y[0] + h * v[0], y[1] + h * v[1], y[2] + h * v[2], y[3] + h * v[3]]
         self.t_s += h
