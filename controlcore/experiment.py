@@ -155,18 +155,24 @@ def metrics(trace: Trace, dt_s: float = 0.01) -> dict:
     win = _longest_window(active)
     pair_i, pair_j = trace.column("pair_i"), trace.column("pair_j")
     limbs = directions = None
+    om_charged = None
     if win is not None:
         sl = slice(*win)
         pairs, counts = np.unique(np.column_stack((pair_i[sl], pair_j[sl])), axis=0, return_counts=True)
         limbs = [int(v) for v in pairs[np.argmax(counts)]]
         f_eva = trace.columns("f_eva")[win[1] - 1]
         directions = [int(np.sign(f_eva[limb - 1])) for limb in limbs]
+        # "after the integrator has charged": from when the pair's force first reaches 90 % of its peak
+        force = np.abs(trace.columns("f_eva")[sl][:, limbs[0] - 1])
+        charged = int(np.argmax(force >= 0.9 * force.max()))
+        om_charged = float(np.nanmin(om[win[0] + charged : win[1]]))
     q, q_demo = trace.columns("q"), trace.columns("q_demo")
     y, y_ref = trace.columns("y"), trace.columns("y_ref")
     torque_psi = trace.column("patient_psi")
     return {
         "omega_min_deg_min": float(np.nanmin(om)),
         "omega_min_deg_final": float(om[-1]),
+        "omega_min_deg_after_charge": om_charged,
         "evader_active_s": None if win is None else [win[0] * dt_s, win[1] * dt_s],
         "evader_active_total_s": float(active.sum() * dt_s),
         "limbs": limbs,
