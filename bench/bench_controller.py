@@ -32,7 +32,7 @@ def main() -> None:
     times: list[int] = []
     active: list[bool] = []
 
-    def timed(m):  # noqa: ANN001, ANN202
+    def timed(m):
         t0 = time.perf_counter_ns()
         out = tick(m)
         times.append(time.perf_counter_ns() - t0)
@@ -53,11 +53,19 @@ def main() -> None:
     print(f"{'controller.tick over T1':36s} {'ticks':>6s} {'median':>9s} {'p99':>9s} {'max':>9s}   goal")
     for label, sel in (("all ticks", np.ones_like(a)), ("evading ticks", a), ("other ticks", ~a)):
         x = t[sel.astype(bool)]
-        print(f"  {label:34s} {x.size:6d} {np.median(x):7.1f}us {np.percentile(x, 99):7.1f}us {x.max():7.1f}us"
-              + ("   p99 <= 150 us " + ("PASS" if np.percentile(x, 99) <= 150 else "MISS") if label == "all ticks" else ""))
+        print(
+            f"  {label:34s} {x.size:6d} {np.median(x):7.1f}us {np.percentile(x, 99):7.1f}us {x.max():7.1f}us"
+            + (
+                "   p99 <= 150 us " + ("PASS" if np.percentile(x, 99) <= 150 else "MISS")
+                if label == "all ticks"
+                else ""
+            )
+        )
     factor = sim_s / trace.wall_s
-    print(f"T1 simulated: {sim_s:.2f} s in {trace.wall_s:.2f} s wall = {factor:.1f}x real time   goal >= 50x "
-          + ("PASS" if factor >= 50 else "MISS"))
+    print(
+        f"T1 simulated: {sim_s:.2f} s in {trace.wall_s:.2f} s wall = {factor:.1f}x real time   goal >= 50x "
+        + ("PASS" if factor >= 50 else "MISS")
+    )
 
 
 if __name__ == "__main__":

@@ -69,8 +69,12 @@ class ControllerConfig:
             raise ValueError("lookahead_steps must be between 1 and 1000 periods")
         if len(self.gain_adm) != 4 or not all(math.isfinite(g) and g > 0.0 for g in self.gain_adm):
             raise ValueError("gain_adm must be 4 positive gains")
-        if len(self.settling_adm_s) != 4 or not all(t > self.settling_eva_s for t in self.settling_adm_s):
-            raise ValueError("settling_adm_s must be 4 times longer than settling_eva_s (sec. VI: t_s_adm >> t_s_eva)")
+        if len(self.settling_adm_s) != 4 or not all(
+            math.isfinite(t) and t > self.settling_eva_s for t in self.settling_adm_s
+        ):
+            raise ValueError(
+                "settling_adm_s must be 4 finite times longer than settling_eva_s (sec. VI: t_s_adm >> t_s_eva)"
+            )
         if abs(self.pdg.dt_s - self.dt_s) > 1e-12 or abs(self.evader.dt_s - self.dt_s) > 1e-12:
             raise ValueError("pdg.dt_s and evader.dt_s must equal dt_s")
 

@@ -210,6 +210,7 @@ class DMP:
         self.y0_ = yd[0].copy()
         self.goal_ = yd[-1].copy()
         self._kg = k * self.goal_
+        self._drive_x, self._drive_u = math.nan, self._kg
         self.basis_ = PhaseBasis.for_duration(self.tau_, self.dt_s, self.alpha_x, self.n_basis)
         self.decay_ = self.basis_.decay
         vel = np.gradient(yd, self.dt_s, axis=0)
@@ -237,9 +238,18 @@ class DMP:
         if not self.fitted_:
             raise RuntimeError("the DMP has not been fitted to a demonstration")
 
+    def _drive(self, x: float) -> Array:
+        """k g + f(x): the uncoupled input at phase x, kept for the tick (look-ahead and step share it)."""
+        if x != self._drive_x:
+            self._drive_x = x
+            self._drive_u = self._kg + self.basis_.evaluate(self.weights_, x)
+        return self._drive_u
+
     def step(self, f_c: ArrayLike | None = None) -> Array:
         """Advance one period under coupling f_C (held over the period); returns the new position."""
-        u = self._kg + self.basis_.evaluate(self.weights_, self.x)
+        if not self.fitted_:
+            self._require_fit()
+        u = self._drive(self.x)
         if f_c is not None:
             u = u + f_c
         y, v = self.y, self.v
@@ -256,13 +266,15 @@ class DMP:
         depends on the phase only): y_k(f_C) = y_k(0) + G_k f_C with G_k the k-step response to a unit
         coupling, so the candidates cost one free run.
         """
+        if not self.fitted_:
+            self._require_fit()
         return self.free_response(steps) + self.coupling_gain(steps) * np.asarray(f_c, dtype=float)
 
     def free_response(self, steps: int = 1) -> Array:
         """Position after ``steps`` periods with no coupling, from the current state (untouched)."""
         y, v, x = self.y, self.v, self.x
-        for _ in range(steps):
-            u = self._kg + self.basis_.evaluate(self.weights_, x)
+        for k in range(steps):
+            u = self._drive(x) if k == 0 else self._kg + self.basis_.evaluate(self.weights_, x)
             y, v = self._p00 * y + self._p01 * v + self._g0 * u, self._p10 * y + self._p11 * v + self._g1 * u
             x *= self.decay_
         return y

@@ -35,6 +35,8 @@ Array = NDArray[np.float64]
 # The four direction choices (d_1, d_2) of eq. 24.
 DIRECTIONS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
 
+_D_I, _D_J = DIRECTIONS[:, 0].copy(), DIRECTIONS[:, 1].copy()
+
 Score = Callable[[Array], tuple[Array, Array]]
 
 
@@ -110,21 +112,20 @@ class Evader:
                 mag_j += ki * v_j
             integ[i], integ[j] = v_i, v_j
         mag_i, mag_j = max(mag_i, 0.0), max(mag_j, 0.0)
-        candidates = np.empty((4, 4))
-        candidates[:] = self.force
-        candidates[:, i] = DIRECTIONS[:, 0] * mag_i
-        candidates[:, j] = DIRECTIONS[:, 1] * mag_j
+        candidates = np.tile(self.force, (4, 1))
+        candidates[:, i] = _D_I * mag_i
+        candidates[:, j] = _D_J * mag_j
         inside, omega = score(candidates)
-        if inside.any():
-            value = [float(o) if ok else -math.inf for o, ok in zip(omega.tolist(), inside.tolist(), strict=True)]
-        else:
-            value = omega.tolist()
+        ok = inside.tolist()
+        value = omega.tolist()
+        if any(ok):
+            value = [v if o else -math.inf for v, o in zip(value, ok, strict=True)]
         best = max(range(4), key=value.__getitem__)
         d_i, d_j = self.directions[i], self.directions[j]
         current = (0 if d_j > 0 else 1) if d_i > 0 else (2 if d_j > 0 else 3)
         if value[current] >= value[best]:
             best = current  # ties (e.g. a zero magnitude) keep the directions already in use
-        new_i, new_j = DIRECTIONS[best]
+        new_i, new_j = _D_I[best], _D_J[best]
         if self.pair == pair and (new_i != d_i or new_j != d_j):
             self.flips += 1
         self.directions[i], self.directions[j] = new_i, new_j

@@ -7,9 +7,10 @@ model's gravity with the actuators: ``J_D^T G = -W_g(y)`` (dynamics.py), evaluat
 Near a Type II singularity that system is ill-conditioned and G grows; saturation to ``tau_max_n``
 is where the real drives end too.
 
-Default gains hold the T2 pose against 20 N·m about psi with a deflection of about 3 mrad
-(tests/test_sim.py) and keep the loop with the sampled derivative well damped on the ~25 kg
-effective actuator mass of the simulated robot.
+Default gains hold the T2 pose against 20 N·m about psi with a deflection of about 0.07 rad: J_D's
+smallest singular value there is 0.08 m/rad, so four actuators at 5e4 N/m give only ~300 N·m/rad about
+the soft direction (tests/test_sim.py).  They keep the loop with the sampled derivative well damped on
+the ~20 kg reflected actuator masses of the simulated robot; Kp >= 2e5 N/m goes unstable at 100 Hz.
 """
 
 from __future__ import annotations
