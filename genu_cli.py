@@ -212,7 +212,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from controlcore.profiles import FORCE_COLUMNS, TableError, check_period, read_timed_table
+    from controlcore.profiles import FORCE_COLUMNS, TableError, read_table
     from controlcore.tracking import validate_profile
     from drivers.sim.patient import PatientSpec
 
@@ -220,12 +220,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if not (dt > 0.0 and math.isfinite(dt)):
         raise UsageError("--dt must be a positive period in s")
     try:
-        profile, times = read_timed_table(args.profile)
-        check_period(times, dt, args.profile)
+        profile = read_table(args.profile, dt_s=dt)
         force = None
         if args.force:
-            force, f_times = read_timed_table(args.force, FORCE_COLUMNS)
-            check_period(f_times, dt, args.force)
+            force = read_table(args.force, FORCE_COLUMNS, dt_s=dt)
             if len(force) != len(profile):
                 raise TableError(f"{args.force} has {len(force)} rows where the profile has {len(profile)}")
     except TableError as exc:

@@ -52,6 +52,7 @@ class Trace:
     diverged: bool
     reason: str | None
     wall_s: float
+    direction_flips: int = 0  # the evader's direction changes within one pair (look-ahead horizon check)
 
     def column(self, name: str) -> Array:
         return self.data[:, TRACE_COLUMNS.index(name)]
@@ -120,7 +121,8 @@ def run(
             robot.brake()
             break
         advance(dt)
-    return Trace(data[:n], reason is not None, reason, time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    return Trace(data[:n], reason is not None, reason, wall, controller.evader.flips)
 
 
 def _watch(robot: Robot, geom, q: Array, y_fk: Array, omega_min_deg: float) -> str | None:
@@ -177,6 +179,7 @@ def metrics(trace: Trace, dt_s: float = 0.01) -> dict:
         "evader_active_total_s": float(active.sum() * dt_s),
         "limbs": limbs,
         "directions": directions,
+        "direction_flips": trace.direction_flips,
         "delta_q_max_m": np.abs(q - q_demo).max(axis=0).tolist(),
         "det_jd_min": float(np.nanmin(np.abs(trace.column("det_jd")))),
         "diverged": trace.diverged,

@@ -4,7 +4,7 @@ A table holds one row per control period and four columns: a pose (xm, zm, theta
 or a force reference on the 4 DOF (f_xm, f_zm, m_theta, m_psi) [N, N, N·m, N·m].  The lab's format has no
 header and no time column, so its period is the one the caller states (0.01 s for the lab's files).  A CSV
 header may add a time column (``t``, ``t_s`` or ``time``), whose step must then equal that period.  Errors
-name the row (1-based, as an editor shows it) and the column.
+name the row (the file's line, as an editor shows it) and the column.
 """
 
 from __future__ import annotations
@@ -23,12 +23,9 @@ __all__ = [
     "LAB_TABLES",
     "POSE_COLUMNS",
     "TableError",
-    "check_period",
     "lab_table",
     "parse_table",
-    "parse_timed_table",
     "read_table",
-    "read_timed_table",
 ]
 
 POSE_COLUMNS = ("xm", "zm", "theta", "psi")
@@ -62,15 +59,13 @@ def _split(line: str, sep: str | None) -> list[str]:
     return [c.strip() for c in (line.split(sep) if sep else line.split())]
 
 
-def parse_table(text: str, columns: tuple[str, ...] = POSE_COLUMNS, name: str = "table") -> Array:
-    """Parse a table; CSV with a header when the first line is all names, else the lab format."""
-    return parse_timed_table(text, columns, name)[0]
+def parse_table(
+    text: str, columns: tuple[str, ...] = POSE_COLUMNS, name: str = "table", dt_s: float | None = None
+) -> Array:
+    """Parse a table; CSV with a header when the first line is all names, else the lab format.
 
-
-def parse_timed_table(
-    text: str, columns: tuple[str, ...] = POSE_COLUMNS, name: str = "table"
-) -> tuple[Array, Array | None]:
-    """As parse_table, plus the header's time column [s] if it has one (else None)."""
+    With ``dt_s``, a time column in the header must advance by dt_s (to 1 µs) from row to row.
+    """
     lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text)) if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise TableError(f"{name} is empty")
@@ -93,47 +88,35 @@ def parse_timed_table(
         index = list(range(len(columns)))
         width = len(columns)
     out = np.empty((len(lines), len(columns)))
-    times = np.empty(len(lines)) if t_index is not None else None
-    names = list(columns)
+    check_time = t_index is not None and dt_s is not None
+    labels = list(columns) + ["time"]
+    cols = index + ([t_index] if check_time else [])
+    t_prev = math.nan
     for k, (row, line) in enumerate(lines):
         cells = _split(line, sep)
         if len(cells) != width:
             raise TableError(f"{name} row {row} has {len(cells)} columns, expected {width}")
-        for col, j in enumerate(index + ([t_index] if t_index is not None else [])):
-            label = names[col] if col < len(names) else "time"
+        for col, j in enumerate(cols):
             try:
                 v = float(cells[j])
             except ValueError:
-                raise TableError(f"{name} row {row} column {label} is not a number: {cells[j][:20]!r}") from None
+                raise TableError(f"{name} row {row} column {labels[col]} is not a number: {cells[j][:20]!r}") from None
             if not math.isfinite(v):
-                raise TableError(f"{name} row {row} column {label} is not finite: {cells[j]!r}")
-            if col < len(names):
+                raise TableError(f"{name} row {row} column {labels[col]} is not finite: {cells[j]!r}")
+            if col < len(columns):
                 out[k, col] = v
             else:
-                times[k] = v  # type: ignore[index]
-    return out, times
+                if k > 0 and abs(v - t_prev - dt_s) > 1e-6:  # type: ignore[operator]
+                    raise TableError(
+                        f"{name} row {row} column time steps by {v - t_prev:.6g} s where the period is {dt_s:g} s "
+                        "(give the table's period with --dt)"
+                    )
+                t_prev = v
+    return out
 
 
-def check_period(times: Array | None, dt_s: float, name: str = "table") -> None:
-    """A time column must advance by exactly dt_s per row (to 1 µs)."""
-    if times is None or len(times) < 2:
-        return
-    steps = np.diff(times)
-    bad = np.flatnonzero(np.abs(steps - dt_s) > 1e-6)
-    if bad.size:
-        k = int(bad[0])
-        raise TableError(
-            f"{name} row {k + 2} column time steps by {steps[k]:.6g} s where the period is {dt_s:g} s "
-            "(give the table's period with --dt)"
-        )
-
-
-def read_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> Array:
-    return read_timed_table(path, columns)[0]
-
-
-def read_timed_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) -> tuple[Array, Array | None]:
-    """A table file and its time column [s] if its header has one (else None)."""
+def read_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS, dt_s: float | None = None) -> Array:
+    """A table file (see parse_table); refused above MAX_TABLE_BYTES or when not UTF-8 text."""
     p = Path(path)
     try:
         if p.stat().st_size > MAX_TABLE_BYTES:
@@ -145,7 +128,7 @@ def read_timed_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS) 
         raise TableError(f"{p} is a directory, not a table") from None
     except UnicodeDecodeError:
         raise TableError(f"{p.name} is not a text table") from None
-    return parse_timed_table(text, columns, p.name)
+    return parse_table(text, columns, p.name, dt_s)
 
 
 def lab_table(key: str) -> Array:

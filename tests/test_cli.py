@@ -127,3 +127,81 @@ def test_demo_runs_the_simulated_robot_and_prints_live_indices():
     assert summary.startswith("done: 1600 ticks")
     rms_mm = float(summary.split("joint tracking RMS ")[1].split(" mm")[0])
     assert rms_mm < 0.5
+
+
+def _table(path: Path, rows: list[str], header: str | None = None) -> Path:
+    path.write_text(((header + "\n") if header else "") + "\n".join(rows) + "\n")
+    return path
+
+
+T2_ROW = "0.0488 0.7291 0.0726 -0.0240"
+
+
+@pytest.mark.parametrize(
+    ("rows", "header", "fragments"),
+    [
+        ([T2_ROW, "0.0488 0.7291 0.0726"], None, ("row 2", "3 columns")),
+        ([T2_ROW, "0.0488 nan 0.0726 -0.0240"], None, ("row 2", "zm", "not finite")),
+        ([T2_ROW, "0.0488 0.7291 abc -0.0240"], None, ("row 2", "theta", "not a number")),
+        ([T2_ROW, "0.15 0.78 0.4 0.0"], None, ("row 2", "q13", "maximum")),
+        (
+            ["0,0.0488,0.7291,0.0726,-0.024", "0.02,0.0488,0.7291,0.0726,-0.024"],
+            "t,xm,zm,theta,psi",
+            ("row 3", "time", "0.02 s", "--dt"),
+        ),
+        (["0.0488,0.7291,0.0726"], "xm,zm,theta", ("no column 'psi'",)),
+    ],
+)
+def test_simulate_rejects_bad_tables_naming_row_and_column(tmp_path, rows, header, fragments):
+    table = _table(tmp_path / "profile.txt", rows, header)
+    assert_usage_error(genu("simulate", str(table), "--out", str(tmp_path / "out")), *fragments)
+    assert not (tmp_path / "out").exists()  # nothing half-written
+
+
+def test_simulate_rejects_bad_patient_specs_and_force_tables(tmp_path):
+    table = _table(tmp_path / "p.txt", [T2_ROW] * 5)
+    assert_usage_error(genu("simulate", str(table), "--patient", "kick", "--out", str(tmp_path)), "patient")
+    force = _table(tmp_path / "f.txt", ["0 0 0 0"] * 4)
+    assert_usage_error(genu("simulate", str(table), "--force", str(force), "--out", str(tmp_path)), "4 rows", "5")
+
+
+def test_simulate_runs_a_csv_profile_with_a_patient_push(tmp_path):
+    rows = [f"{k * 0.01:.2f},0.0488,0.7291,0.0726,-0.0240" for k in range(600)]
+    table = _table(tmp_path / "hold.csv", rows, "t,xm,zm,theta,psi")
+    out = tmp_path / "out"
+    res = genu("simulate", str(table), "--patient", "leg,push:psi=5@0.5-3", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["ticks"] == 600 and not m["diverged"]
+    assert m["max_torque_psi_Nm"] == pytest.approx(5.0, abs=0.3)
+    assert m["psi_max_rad"] > -0.024 + 0.05  # the admittance yields to the push
+    assert (out / "fig10_psi.png").stat().st_size > 10_000
+
+
+def test_simulate_shows_a_progress_bar_on_a_terminal(tmp_path):
+    import os
+    import pty
+
+    table = _table(tmp_path / "p.txt", [T2_ROW] * 300)
+    primary, secondary = pty.openpty()
+    proc = subprocess.Popen(
+        [GENU, "simulate", str(table), "--out", str(tmp_path / "out")],
+        stdout=subprocess.PIPE,
+        stderr=secondary,
+        text=True,
+    )
+    os.close(secondary)
+    chunks = []
+    while True:
+        try:
+            data = os.read(primary, 4096)
+        except OSError:
+            break
+        if not data:
+            break
+        chunks.append(data.decode(errors="replace"))
+    proc.communicate(timeout=60)
+    os.close(primary)
+    shown = "".join(chunks)
+    assert proc.returncode == 0
+    assert "100%" in shown and "[#########################]" in shown

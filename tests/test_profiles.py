@@ -9,10 +9,8 @@ from controlcore.profiles import (
     FORCE_COLUMNS,
     LAB_TABLES,
     TableError,
-    check_period,
     lab_table,
     parse_table,
-    parse_timed_table,
     read_table,
 )
 
@@ -31,12 +29,14 @@ def test_shipped_tables_are_the_lab_files(lab_dir, key):
 
 
 def test_time_column_must_step_by_the_period():
-    table, t = parse_timed_table("t,xm,zm,theta,psi\n0,0.05,0.7,0.1,0\n0.01,0.05,0.7,0.1,0\n0.03,0.05,0.7,0.1,0\n")
-    assert table.shape == (3, 4) and t.tolist() == [0.0, 0.01, 0.03]
-    with pytest.raises(TableError, match=r"row 3 column time steps by 0\.02 s where the period is 0\.01 s"):
-        check_period(t, 0.01)
-    check_period(np.arange(5) * 0.02, 0.02)
-    check_period(None, 0.01)
+    text = "t,xm,zm,theta,psi\n0,0.05,0.7,0.1,0\n0.01,0.05,0.7,0.1,0\n0.03,0.05,0.7,0.1,0\n"
+    assert parse_table(text).shape == (3, 4)  # no period stated: the time column is not checked
+    with pytest.raises(TableError, match=r"row 4 column time steps by 0\.02 s where the period is 0\.01 s"):
+        parse_table(text, dt_s=0.01)
+    good = "time,xm,zm,theta,psi\n" + "".join(f"{k * 0.02:.2f},0.05,0.7,0.1,0\n" for k in range(5))
+    assert parse_table(good, dt_s=0.02).shape == (5, 4)
+    with pytest.raises(TableError, match="row 3 column time"):
+        parse_table(good, dt_s=0.01)
 
 
 def test_force_tables_have_their_own_columns():
