@@ -36,6 +36,7 @@ Array = NDArray[np.float64]
 DIRECTIONS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
 
 _D_I, _D_J = DIRECTIONS[:, 0].copy(), DIRECTIONS[:, 1].copy()
+_DIRS = [tuple(d) for d in DIRECTIONS.tolist()]
 
 Score = Callable[[Array], tuple[Array, Array]]
 
@@ -61,21 +62,36 @@ class EvaderParams:
 
 
 class Evader:
-    """Explicit state: per-limb integrators of both indices, per-limb directions and forces."""
+    """Explicit state: per-limb integrators of both indices, per-limb directions and forces.
+
+    The state is kept in plain floats (numpy scalar arithmetic costs ten times more on the tick);
+    ``int_omega``, ``int_det``, ``directions`` and ``force`` read it as arrays.
+    """
 
     def __init__(self, params: EvaderParams | None = None) -> None:
         self.p = params or EvaderParams()
         self.reset()
 
     def reset(self) -> None:
-        self.int_omega = np.zeros(4)
-        self.int_det = np.zeros(4)
-        self.directions = np.ones(4)
+        self._int = ([0.0] * 4, [0.0] * 4)  # [int e_Omega dt], [int e_J dt] per limb
+        self._dirs = [1.0] * 4
         self.force = np.zeros(4)
         self.active = False
         self.pair: tuple[int, int] | None = None
         self.flips = 0
         self._e_prev: tuple[float, float] | None = None
+
+    @property
+    def int_omega(self) -> Array:
+        return np.array(self._int[0])
+
+    @property
+    def int_det(self) -> Array:
+        return np.array(self._int[1])
+
+    @property
+    def directions(self) -> Array:
+        return np.array(self._dirs)
 
     def errors(self, omega_min_deg: float, det_jd: float) -> tuple[float, float]:
         """(e_Omega, e_J) of eqs. 19 and 21; positive below the limits."""
@@ -84,23 +100,26 @@ class Evader:
     def update(self, omega_min_deg: float, pair: tuple[int, int], det_jd: float, score: Score) -> Array:
         """One period; returns f_C_eva (4,) in joint space [N]."""
         p = self.p
-        e_om, e_j = self.errors(omega_min_deg, det_jd)
+        dt, ki = p.dt_s, p.ki
+        e_om, e_j = 1.0 - omega_min_deg / p.omega_lim_deg, 1.0 - abs(det_jd) / p.det_lim
         prev = self._e_prev if self._e_prev is not None else (e_om, e_j)
-        de_om, de_j = (e_om - prev[0]) / p.dt_s, (e_j - prev[1]) / p.dt_s
+        de_om, de_j = (e_om - prev[0]) / dt, (e_j - prev[1]) / dt
         self._e_prev = (e_om, e_j)
         on_om, on_j = e_om > 0.0, e_j > 0.0
         self.active = on_om or on_j
+        i_om, i_det = self._int
         if not self.active:
             # eq. 25: P and D cancelled, every integrator discharges to 0, force = integral action.
-            np.maximum(self.int_omega + e_om * p.dt_s, 0.0, out=self.int_omega)
-            np.maximum(self.int_det + e_j * p.dt_s, 0.0, out=self.int_det)
-            self.force = self.directions * (p.ki * (self.int_omega + self.int_det))
+            for k in range(4):
+                i_om[k] = max(i_om[k] + e_om * dt, 0.0)
+                i_det[k] = max(i_det[k] + e_j * dt, 0.0)
+            d = self._dirs
+            self.force = np.array([d[k] * ki * (i_om[k] + i_det[k]) for k in range(4)])
             self.pair = None
             return self.force
         i, j = pair
-        dt, ki = p.dt_s, p.ki
         mag_i = mag_j = 0.0
-        for integ, e, de, on in ((self.int_omega, e_om, de_om, on_om), (self.int_det, e_j, de_j, on_j)):
+        for integ, e, de, on in ((i_om, e_om, de_om, on_om), (i_det, e_j, de_j, on_j)):
             if on:
                 v_i, v_j = integ[i] + e * dt, integ[j] + e * dt
                 pd = p.kp * e + p.kd * de
@@ -112,23 +131,24 @@ class Evader:
                 mag_j += ki * v_j
             integ[i], integ[j] = v_i, v_j
         mag_i, mag_j = max(mag_i, 0.0), max(mag_j, 0.0)
-        candidates = np.tile(self.force, (4, 1))
+        candidates = np.empty((4, 4))
+        candidates[:] = self.force
         candidates[:, i] = _D_I * mag_i
         candidates[:, j] = _D_J * mag_j
         inside, omega = score(candidates)
-        ok = inside.tolist()
         value = omega.tolist()
+        ok = inside.tolist()
         if any(ok):
             value = [v if o else -math.inf for v, o in zip(value, ok, strict=True)]
         best = max(range(4), key=value.__getitem__)
-        d_i, d_j = self.directions[i], self.directions[j]
+        d_i, d_j = self._dirs[i], self._dirs[j]
         current = (0 if d_j > 0 else 1) if d_i > 0 else (2 if d_j > 0 else 3)
         if value[current] >= value[best]:
             best = current  # ties (e.g. a zero magnitude) keep the directions already in use
-        new_i, new_j = _D_I[best], _D_J[best]
+        new_i, new_j = _DIRS[best]
         if self.pair == pair and (new_i != d_i or new_j != d_j):
             self.flips += 1
-        self.directions[i], self.directions[j] = new_i, new_j
+        self._dirs[i], self._dirs[j] = new_i, new_j
         self.force = candidates[best]
         self.pair = pair
         return self.force
