@@ -240,6 +240,68 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return _run_simulation(profile, force, patient, args.evader == "on", args.out, args.seed, title, dt)
 
 
+def cmd_core(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+    from pathlib import Path
+
+    from controlcore.kinematics import LAB_START_POSE, check_pose
+    from controlcore.service import CoreService, ServiceConfig, zenoh_config
+
+    try:
+        config = ServiceConfig(robot=args.robot, log_dir=Path(args.log_dir))
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
+        raise UsageError(f"no such Zenoh config file: {args.zenoh_config}")
+    try:
+        zcfg = zenoh_config(
+            mode=args.mode,
+            listen=args.listen or (None if args.mode == "client" else ["tcp/127.0.0.1:7447"]),
+            connect=args.connect,
+            file=Path(args.zenoh_config) if args.zenoh_config else None,
+        )
+    except Exception as exc:  # zenoh raises its own error types for bad configs
+        raise UsageError(f"bad Zenoh configuration: {exc}") from None
+    if args.driver == "sim":
+        from drivers.sim.driver import SimRobot
+        from drivers.sim.patient import PatientSpec
+
+        y0 = _numbers(POSE_LABELS, args.start_pose) if args.start_pose else list(LAB_START_POSE)
+        try:
+            check_pose(y0)
+            patient = PatientSpec.parse(args.patient)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        robot = SimRobot(y0, patient, seed=args.seed)
+        service = CoreService(robot, config, zcfg, advance=robot.advance, clock=lambda: robot.time_s)
+    else:
+        from drivers.lab import lab_robot
+
+        try:
+            robot = lab_robot()
+        except (ValueError, OSError) as exc:
+            raise UsageError(str(exc)) from None
+        service = CoreService(robot, config, zcfg)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        service.start()
+    except Exception as exc:  # e.g. the listen port is taken
+        raise UsageError(f"cannot start the core: {exc}") from None
+    print(
+        f"genu core: robot {args.robot} ({args.driver}) on Zenoh keys genu/{args.robot}/**, logs in {args.log_dir}",
+        flush=True,
+    )
+    try:
+        stop.wait()
+    finally:
+        service.close()
+    print(f"genu core: stopped after {service.stats['ticks']} ticks, {service.stats['missed']} missed", flush=True)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="genu", description="genu: knee-rehabilitation robot control core and clinic service")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -278,6 +340,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("core", help="the control core: one robot, a 100 Hz loop and its Zenoh API")
+    p.add_argument("--robot", default="genu1", help="robot id: the Zenoh keys are genu/<robot>/...")
+    p.add_argument("--driver", choices=("sim", "lab"), default="sim", help="sim (default) or the lab's hardware")
+    p.add_argument("--zenoh-config", help="a Zenoh JSON5 config file (overrides --mode/--listen/--connect)")
+    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh mode (client: via a router)")
+    p.add_argument("--listen", action="append", help="Zenoh listen endpoint (default tcp/127.0.0.1:7447 in peer)")
+    p.add_argument("--connect", action="append", help="Zenoh endpoint to connect to, e.g. tcp/router:7447")
+    p.add_argument("--log-dir", default="genu-logs", help="folder of the session logs (flight recorder)")
+    p.add_argument("--start-pose", nargs=4, metavar=("XM", "ZM", "THETA", "PSI"), help="sim: the initial pose")
+    p.add_argument("--patient", default="leg", help="sim: none | leg | push:DOF=PEAK@START-END, comma-separated")
+    p.add_argument("--seed", type=int, default=0, help="sim: the sensors' noise seed")
+    p.set_defaults(func=cmd_core)
     return parser
 
 

@@ -142,6 +142,7 @@ class Controller:
         """Seed the DMP and PD+G from the measured lengths (at rest); clear every coupling state."""
         q = np.asarray(q_meas, dtype=float)
         self.dmp.reset(q)
+        self._q_hold = q
         self.admittance.reset()
         self.evader.reset()
         self.pdg.reset(q)
@@ -150,7 +151,29 @@ class Controller:
     def finished(self) -> bool:
         return self.dmp.n >= self.rows - 1
 
-    def tick(self, m: Measurement) -> TickOutput:
+    def hold(self, m: Measurement) -> TickOutput:
+        """Pause: PD+G on the last reference at zero velocity; the phase and every coupling state frozen."""
+        ind = evaluate_pose(m.y, self.config.geom)
+        q_ref = self._q_hold
+        zero = np.zeros(4)
+        tau = self.pdg.command(q_ref, zero, m.q, m.y, ind.jd)
+        return TickOutput(
+            tau=tau,
+            q_ref=q_ref,
+            qd_ref=zero,
+            indices=ind,
+            f_eva=self.evader.force,
+            f_adm=zero,
+            f_h=self.admittance.f_h,
+            f_meas=-platform_wrench_to_pose(m.wrench, m.y),
+            evader_active=False,
+            sing_pin=False,
+            phase=self.dmp.x,
+            progress=min(1.0, self.dmp.n / (self.rows - 1)),
+        )
+
+    def tick(self, m: Measurement, rate: float = 1.0) -> TickOutput:
+        """The 100 Hz step; ``rate`` < 1 slows the phase (1 runs the exercise as learned, 0 halts it)."""
         cfg = self.config
         ind = evaluate_pose(m.y, cfg.geom)
         jd = ind.jd
@@ -167,7 +190,8 @@ class Controller:
             f_eva = self.evader.update(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, jd, f_adm))
         else:
             f_eva = np.zeros(4)
-        q_ref = np.clip(self.dmp.step(f_eva + f_adm), self._q_lo, self._q_hi)
+        q_ref = np.clip(self.dmp.step(f_eva + f_adm, rate), self._q_lo, self._q_hi)
+        self._q_hold = q_ref
         qd_ref = self.dmp.v
         tau = self.pdg.command(q_ref, qd_ref, m.q, m.y, jd)
         return TickOutput(

@@ -233,6 +233,7 @@ class DMP:
         self.v = np.zeros_like(self.y)
         self.x = 1.0
         self.n = 0
+        self._progress = 0.0
 
     def _require_fit(self) -> None:
         if not self.fitted_:
@@ -245,8 +246,12 @@ class DMP:
             self._drive_u = self._kg + self.basis_.evaluate(self.weights_, x)
         return self._drive_u
 
-    def step(self, f_c: ArrayLike | None = None) -> Array:
-        """Advance one period under coupling f_C (held over the period); returns the new position."""
+    def step(self, f_c: ArrayLike | None = None, rate: float = 1.0) -> Array:
+        """Advance one period under coupling f_C (held over the period); returns the new position.
+
+        ``rate`` scales the phase's speed (tau -> tau / rate, eq. 4): 1 runs the demonstration as
+        learned, 0 holds the phase, so the MSD comes to rest on the trajectory (a stop along the DMP).
+        """
         if not self.fitted_:
             self._require_fit()
         u = self._drive(self.x)
@@ -255,8 +260,10 @@ class DMP:
         y, v = self.y, self.v
         self.y = self._p00 * y + self._p01 * v + self._g0 * u
         self.v = self._p10 * y + self._p11 * v + self._g1 * u
-        self.x *= self.decay_
-        self.n += 1
+        if rate > 0.0:
+            self.x *= self.decay_ if rate == 1.0 else self.decay_**rate
+            self._progress += rate
+            self.n = int(self._progress)
         return self.y
 
     def lookahead(self, f_c: ArrayLike, steps: int = 1) -> Array:
@@ -293,12 +300,12 @@ class DMP:
     def rollout(self, steps: int | None = None, f_c: ArrayLike | None = None) -> Array:
         """Positions over ``steps`` periods (default: the demonstration's length) from a reset copy."""
         self._require_fit()
-        saved = (self.y, self.v, self.x, self.n)
+        saved = (self.y, self.v, self.x, self.n, self._progress)
         self.reset()
         n = steps if steps is not None else round(self.tau_ / self.dt_s) + 1
         out = np.empty((n, self.y.size))
         out[0] = self.y
         for i in range(1, n):
             out[i] = self.step(f_c)
-        self.y, self.v, self.x, self.n = saved
+        self.y, self.v, self.x, self.n, self._progress = saved
         return out

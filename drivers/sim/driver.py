@@ -28,7 +28,7 @@ from controlcore.kinematics import lengths_and_jacobian
 from drivers.sim.patient import Patient, PatientSpec
 from drivers.sim.plant import Plant, PlantParams
 
-__all__ = ["SimConfig", "SimRobot"]
+__all__ = ["SimConfig", "SimFaults", "SimRobot"]
 
 Array = NDArray[np.float64]
 
@@ -49,6 +49,17 @@ class SimConfig:
             raise ValueError("mocap_rate_hz must be a positive rate in Hz")
         if len(self.mocap_noise) != 4 or len(self.ft_noise) != 6:
             raise ValueError("mocap_noise has 4 standard deviations and ft_noise 6")
+
+
+@dataclass
+class SimFaults:
+    """Sensor faults injected into the simulator (fault tests, rehearsals of what the watchdogs do)."""
+
+    pose_frozen: bool = False  # the motion capture stops delivering: its last sample goes stale
+    wrench_frozen: bool = False  # the F/T box stops streaming
+    pose_nan: bool = False  # the motion capture delivers NaN
+    wrench_nan: bool = False
+    encoder_nan: bool = False
 
 
 class SimRobot:
@@ -76,6 +87,8 @@ class SimRobot:
         self._mocap_period = 1.0 / c.mocap_rate_hz
         self._next_mocap = 0.0
         self._pose = PoseSample(0.0, self._plant.y.copy())
+        self.faults = SimFaults()
+        self._wrench_last: WrenchSample | None = None
         self._w_patient = [0.0, 0.0, 0.0, 0.0]
         self._sample_sensors()
 
@@ -100,9 +113,13 @@ class SimRobot:
         # is read as its latest sample, drawn when read.
         plant = self._plant
         if plant.t_s + 1e-12 >= self._next_mocap:
-            y = plant.y + self._rng.normal(0.0, 1.0, 4) * self._mocap_sigma
-            self._pose = PoseSample(plant.t_s, y)
             self._next_mocap += self._mocap_period
+            if self.faults.pose_frozen:
+                return
+            y = plant.y + self._rng.normal(0.0, 1.0, 4) * self._mocap_sigma
+            if self.faults.pose_nan:
+                y = np.full(4, np.nan)
+            self._pose = PoseSample(plant.t_s, y)
 
     # PoseSource
     def read_pose(self) -> PoseSample:
@@ -117,7 +134,11 @@ class SimRobot:
         )
 
     def read_wrench(self) -> WrenchSample:
-        return WrenchSample(self._plant.t_s, self._wrench_raw() - self._ft_tare)
+        if self.faults.wrench_frozen and self._wrench_last is not None:
+            return self._wrench_last
+        w = np.full(6, np.nan) if self.faults.wrench_nan else self._wrench_raw() - self._ft_tare
+        self._wrench_last = WrenchSample(self._plant.t_s, w)
+        return self._wrench_last
 
     def tare(self) -> None:
         """Zero the sensor on the mean of 100 samples (0.1 s at the sensor's 1 kHz), as one does in practice."""
@@ -126,6 +147,8 @@ class SimRobot:
     # Actuators
     def read_positions(self) -> Array:
         q = lengths_and_jacobian(self._plant.y, self.config.plant.geom)[0]
+        if self.faults.encoder_nan:
+            return np.full(4, np.nan)
         res = self.config.encoder_resolution_m
         return np.round(q / res) * res
 
