@@ -7,7 +7,7 @@ Keys, for a robot id ``<robot>``:
 | ``genu/<robot>/state`` | publication, every tick | StateMessage (JSON object) |
 | ``genu/<robot>/events`` | publication | Event (JSON object) |
 | ``genu/<robot>/alive`` | liveliness token | - |
-| ``genu/<robot>/cmd/<verb>`` | queryable | request JSON (load only), reply JSON ``{"v", "ok", "reason", "state", ...}`` |
+| ``genu/<robot>/cmd/<verb>`` | queryable | request JSON (load only); reply ``{"v", "ok", "reason", "state", ...}`` |
 | ``genu/<robot>/log/<session>`` | queryable | the session log (CSV, LOG_COLUMNS), ``?from=<seq>`` |
 
 Every payload carries ``"v": SCHEMA_VERSION``; a consumer refuses a version it does not know.

@@ -246,7 +246,7 @@ def test_the_log_is_served_over_zenoh_in_pages(core):
         rows += page["rows"].split("\n") if page["rows"] else []
         start = page["next"]
     assert page["complete"] and len(rows) >= 195
-    missing = json.loads(list(core.z.get(f"genu/{ROBOT}/log/nope", timeout=5))[0].ok.payload.to_bytes())
+    missing = json.loads(next(iter(core.z.get(f"genu/{ROBOT}/log/nope", timeout=5))).ok.payload.to_bytes())
     assert missing["ok"] is False and "no log" in missing["reason"]
 
 
