@@ -438,6 +438,7 @@ class CoreService:
                     log.append(wire.log_line(msg, session_seq))
                     log.flush_due(msg["t_s"])
                     session_seq += 1
+                msg["sent_ns"] = time.monotonic_ns()
                 self._pub_state.put(wire.encode(msg))
         if log is not None:
             log.close(self.state.value)

@@ -10,7 +10,9 @@ Keys, for a robot id ``<robot>``:
 | ``genu/<robot>/cmd/<verb>`` | queryable | request JSON (load only); reply ``{"v", "ok", "reason", "state", ...}`` |
 | ``genu/<robot>/log/<session>`` | queryable | the session log (CSV, LOG_COLUMNS), ``?from=<seq>`` |
 
-Every payload carries ``"v": SCHEMA_VERSION``; a consumer refuses a version it does not know.
+Every payload carries ``"v": SCHEMA_VERSION``; a consumer refuses a version it does not know.  State
+messages also carry ``sent_ns``, the publisher's CLOCK_MONOTONIC at the put (comparable between the
+processes of one host only: for latency measurements).
 Units are SI (m, rad, N, N·m, s) except angles named ``_deg`` (Omega, the paper's degrees) and loop
 figures named ``_ms``.  Limb numbers in ``pair`` are 1-4.
 """

@@ -1,0 +1,116 @@
+"""The control core's loop period and jitter with publishing and logging on, and the publish -> receive
+latency of its state stream to a second process.
+
+Run: .venv/bin/python bench/bench_loop.py [--minutes 10]
+
+Starts ``genu core`` (simulated robot) as its own process on a loopback Zenoh port, loads a static
+exercise long enough for the run (T2's pose, the controller running: indices, evader, admittance,
+PD+G, 1 kHz plant) and subscribes from this process.  Goals (issue "Control-core service"): p99 jitter
+<= 1 ms and 0 missed ticks over 10 minutes.  Jitter = tick start - its absolute deadline.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from controlcore.profiles import lab_table
+from controlcore.service import zenoh_config
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--minutes", type=float, default=10.0)
+    args = ap.parse_args()
+    seconds = args.minutes * 60.0
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    logs = Path(tempfile.mkdtemp(prefix="genu-bench-"))
+    genu = shutil.which("genu", path=str(Path(sys.executable).parent)) or "genu"
+    pose = lab_table("T2")[0]
+    core = subprocess.Popen(
+        [
+            genu,
+            "core",
+            "--robot",
+            "bench",
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--log-dir",
+            str(logs),
+            "--patient",
+            "none",
+            "--start-pose",
+            *map(str, pose),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    samples: list[tuple[int, float, float, int, int]] = []
+    lock = threading.Lock()
+
+    def on_state(sample: zenoh.Sample) -> None:
+        now = time.monotonic_ns()
+        m = json.loads(sample.payload.to_bytes())
+        with lock:
+            samples.append((m["seq"], m["jitter_ms"], m["period_ms"], now - m["sent_ns"], m["overruns"]))
+
+    try:
+        z = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+        z.declare_subscriber("genu/bench/state", on_state)
+        deadline = time.monotonic() + 15
+        while not samples and time.monotonic() < deadline:
+            time.sleep(0.05)
+        rows = int((seconds + 5.0) / 0.01)
+        profile = np.tile(pose, (rows, 1)).tolist()
+        reply = next(
+            iter(z.get("genu/bench/cmd/load", payload=json.dumps({"session": "bench", "profile": profile}), timeout=60))
+        )
+        assert json.loads(reply.ok.payload.to_bytes())["ok"], reply.ok.payload.to_string()
+        next(iter(z.get("genu/bench/cmd/start", timeout=5)))
+        with lock:
+            samples.clear()
+        print(f"running {seconds:.0f} s ...", flush=True)
+        time.sleep(seconds)
+        with lock:
+            data = np.array(samples, dtype=float)
+        status = json.loads(next(iter(z.get("genu/bench/cmd/status", timeout=5))).ok.payload.to_bytes())
+        z.close()
+    finally:
+        core.terminate()
+        core.wait(timeout=10)
+        shutil.rmtree(logs, ignore_errors=True)
+    seq, jitter, period, latency = data[:, 0], data[:, 1], data[:, 2], data[:, 3] / 1e6
+    expected = int(seq[-1] - seq[0]) + 1
+    received = len(seq)
+    loop = status["loop"]
+    p = np.percentile
+    print(f"CPUs {os.cpu_count()}; {seconds:.0f} s at 100 Hz with publishing and the session log on")
+    print(f"  ticks {expected} (seq {int(seq[0])}..{int(seq[-1])}); received by the subscriber {received}")
+    print(
+        f"  loop: missed {loop['missed']}, overruns {loop['overruns']}, dropped telemetry {loop['dropped_telemetry']}"
+    )
+    print(f"  period   median {np.median(period):.3f} ms  p1 {p(period, 1):.3f}  p99 {p(period, 99):.3f}")
+    print(f"  jitter   median {np.median(jitter):.3f} ms  p99 {p(jitter, 99):.3f} ms  max {jitter.max():.3f} ms")
+    print(
+        f"  goals: p99 jitter <= 1 ms {'PASS' if p(jitter, 99) <= 1.0 else 'MISS'}; "
+        f"0 missed ticks {'PASS' if loop['missed'] == 0 else 'MISS'}"
+    )
+    print(f"  publish -> receive (second process)  median {np.median(latency):.3f} ms  p99 {p(latency, 99):.3f} ms")
+
+
+if __name__ == "__main__":
+    main()
