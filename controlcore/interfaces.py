@@ -62,6 +62,10 @@ class Actuators(Protocol):
         """Command actuator forces [N]; returns the forces actually applied (after saturation)."""
         ...
 
+    def command_position(self, q_m: Array) -> Array:
+        """Position mode: the drives servo the lengths to q_m [m]; returns the target actually used."""
+        ...
+
     def enable(self) -> None: ...
 
     def brake(self) -> None:

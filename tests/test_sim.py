@@ -161,3 +161,19 @@ def test_bad_advance_step_is_refused():
     sim = SimRobot(T2)
     with pytest.raises(ValueError, match="whole number"):
         sim.advance(0.0105)
+
+
+def test_position_mode_servos_the_lengths_and_brake_cancels_it():
+    sim = SimRobot(T2, seed=8)
+    sim.enable()
+    target = inverse_kinematics(T2) + np.array([0.002, -0.001, 0.0015, 0.0])
+    assert np.allclose(sim.command_position(target), target)
+    sim.advance(0.5)
+    # a PD without gravity compensation: sags by load / Kp, about 90 N / 2e5 N/m on the central limb
+    assert np.abs(sim.read_positions() - target).max() < 1e-3
+    clipped = sim.command_position(np.full(4, 2.0))
+    assert np.allclose(clipped, [0.9337, 0.9274, 0.9302, 0.829])  # never beyond the actuator ranges
+    sim.brake()
+    q0 = sim.read_positions()
+    sim.advance(0.3)
+    assert np.abs(sim.read_positions() - q0).max() <= 2e-6

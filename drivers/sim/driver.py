@@ -41,6 +41,8 @@ class SimConfig:
     mocap_noise: tuple[float, float, float, float] = (5.0e-5, 5.0e-5, 1.7e-4, 1.7e-4)  # m, m, rad, rad
     ft_noise: tuple[float, ...] = (0.065, 0.065, 0.125, 0.004, 0.004, 0.004)  # N x3, N·m x3
     ft_bias_max: tuple[float, float] = (2.0, 0.1)  # N, N·m
+    drive_kp_n_per_m: float = 2.0e5  # the drives' position loop (position mode), at the plant rate
+    drive_kd_n_s_per_m: float = 4.0e3
 
     def __post_init__(self) -> None:
         if not (self.encoder_resolution_m > 0.0 and math.isfinite(self.encoder_resolution_m)):
@@ -88,6 +90,7 @@ class SimRobot:
         self._next_mocap = 0.0
         self._pose = PoseSample(0.0, self._plant.y.copy())
         self.faults = SimFaults()
+        self._q_target: Array | None = None
         self._wrench_last: WrenchSample | None = None
         self._w_patient = [0.0, 0.0, 0.0, 0.0]
         self._sample_sensors()
@@ -104,9 +107,19 @@ class SimRobot:
         plant = self._plant
         tau = [0.0] * 4 if plant.braked else self._tau.tolist()
         for _ in range(n):
+            if self._q_target is not None and not plant.braked:
+                tau = self._position_servo()
             self._w_patient = self._patient.force(plant.t_s, plant._y, plant._v)
             plant.step(tau, self._w_patient)
             self._sample_sensors()
+
+    def _position_servo(self) -> list[float]:
+        # The drives' own position loop, at the plant rate: PD on the lengths, saturated like any command.
+        q, jd = lengths_and_jacobian(self._plant.y, self.config.plant.geom)
+        qd = jd @ self._plant.yd
+        tau = self.config.drive_kp_n_per_m * (self._q_target - q) - self.config.drive_kd_n_s_per_m * qd
+        limit = self.config.plant.tau_max_n
+        return np.clip(tau, -limit, limit).tolist()
 
     def _sample_sensors(self) -> None:
         # Only the motion capture samples on its own clock; the F/T (1 kHz and faster on the real box)
@@ -158,9 +171,21 @@ class SimRobot:
             raise ValueError("an actuator command is 4 finite forces in N")
         if not self._enabled:
             return np.zeros(4)
+        self._q_target = None
         limit = self.config.plant.tau_max_n
         self._tau = np.clip(tau, -limit, limit)
         return self._tau.copy()
+
+    def command_position(self, q_m: Array) -> Array:
+        """Position mode: the drives servo the lengths to q_m [m] (clipped to the actuator ranges)."""
+        q = np.asarray(q_m, dtype=float)
+        if q.shape != (4,) or not np.all(np.isfinite(q)):
+            raise ValueError("a position command is 4 finite lengths in m")
+        geom = self.config.plant.geom
+        target = np.clip(q, geom.q_min, geom.q_max)
+        if self._enabled:
+            self._q_target = target
+        return target
 
     def enable(self) -> None:
         self._enabled = True
@@ -169,6 +194,7 @@ class SimRobot:
     def brake(self) -> None:
         self._enabled = False
         self._tau = np.zeros(4)
+        self._q_target = None
         self._plant.set_brake(True)
 
     def fault(self) -> str | None:
