@@ -233,7 +233,9 @@ class SequenceTracker:
     duplicate (``d == 0``) or a reordered older record (``d < 0``) and is dropped; ``1 <= d <= max_gap``
     is accepted and ``d - 1`` records count as lost; ``d > max_gap`` is an implausible jump (stale).
     After ``restart()`` (a start request was sent) the next record opens a new stream: see the module
-    docstring.  A new tracker is in the restarted state.
+    docstring.  Until the new stream catches up with the old one, a record continuing the old stream
+    (within ``STRAGGLER_WINDOW``) that does not continue the new one is stale.  A new tracker is in the
+    restarted state.
 
     Parameters
     ----------
@@ -280,7 +282,8 @@ class SequenceTracker:
                 self.stale += 1
                 return False
             self.restarting = False
-            self.lost += seq - 1
+            if seq - 1 <= self.max_gap:  # a stream begins at 1; one that does not has no known history
+                self.lost += seq - 1
         else:
             assert self.last is not None
             d = (seq - self.last) % SEQUENCE_MODULUS
@@ -290,12 +293,17 @@ class SequenceTracker:
             if d >= _HALF:
                 self.reordered += 1
                 return False
-            if d > self.max_gap:
-                self.stale += 1
+            prev = self._previous
+            if d > self.max_gap or (
+                prev is not None and d > STRAGGLER_WINDOW and (seq - prev) % SEQUENCE_MODULUS <= STRAGGLER_WINDOW
+            ):
+                self.stale += 1  # an implausible jump, or a late record of the superseded stream
                 return False
             self.lost += d - 1
         self.last = seq
         self.accepted += 1
+        if self._previous is not None and (seq - self._previous) % SEQUENCE_MODULUS < _HALF:
+            self._previous = None  # the new stream has caught up with the old one
         return True
 
 
@@ -460,6 +468,8 @@ class NetFTConfig:
         _check_range("tare_timeout_s", self.tare_timeout_s, 1e-6, 3600.0)
         if self.streaming not in _STREAMING:
             raise ValueError(f"streaming must be one of {sorted(_STREAMING)}, got {self.streaming!r}")
+        if not isinstance(self.host_zero, bool):
+            raise ValueError(f"host_zero must be a bool, got {self.host_zero!r}")
         _check_int("tare_samples", self.tare_samples, 1, 100_000)
         _check_int("restart_window", self.restart_window, 1, SEQUENCE_MODULUS - 1)
         _check_int("max_gap", self.max_gap, 1, _HALF - 1)
