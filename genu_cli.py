@@ -278,10 +278,12 @@ def cmd_core(args: argparse.Namespace) -> int:
     else:
         from drivers.lab import lab_robot
 
+        if args.mocap_server is None or args.ft_address is None:
+            raise UsageError("the lab driver needs --mocap-server and --ft-address (and --mocap-body)")
         try:
-            robot = lab_robot()
+            robot = lab_robot(args.mocap_server, args.mocap_body, args.ft_address)
         except (ValueError, OSError) as exc:
-            raise UsageError(str(exc)) from None
+            raise UsageError(f"cannot connect the lab driver: {exc}") from None
         service = CoreService(robot, config, zcfg)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -352,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start-pose", nargs=4, metavar=("XM", "ZM", "THETA", "PSI"), help="sim: the initial pose")
     p.add_argument("--patient", default="leg", help="sim: none | leg | push:DOF=PEAK@START-END, comma-separated")
     p.add_argument("--seed", type=int, default=0, help="sim: the sensors' noise seed")
+    p.add_argument("--mocap-server", help="lab: the Motive host's IPv4 address (NatNet)")
+    p.add_argument("--mocap-body", type=int, default=1, help="lab: the platform's rigid-body id in Motive")
+    p.add_argument("--ft-address", help="lab: the Net F/T box's IPv4 address (RDT, UDP 49152)")
     p.set_defaults(func=cmd_core)
     return parser
 

@@ -226,7 +226,13 @@ class CoreService:
                 self.stats["jitter_max_ms"] = max(self.stats["jitter_max_ms"], late / 1e6)
                 if late >= period:
                     self.stats["missed"] += late // period
-                self._tick()
+                try:
+                    self._tick()
+                except Exception as exc:  # the loop must outlive any one tick: brake and fault instead
+                    self.robot.brake()
+                    self.fault = f"internal error in the control tick: {type(exc).__name__}: {exc}"
+                    if self.state in MOVING:
+                        self._transition(State.FAULTED, self.fault, cause=self.fault)
                 self.stats["ticks"] += 1
                 deadline += period
                 if time.monotonic_ns() > deadline:
@@ -383,8 +389,12 @@ class CoreService:
             self._last_tau, self._last_omega = None, math.inf
             self._stop_rate = 1.0
             self._evader_was = False
+            try:
+                self.robot.enable()
+            except Exception as exc:  # the drives refuse: say why, stay loaded
+                self.robot.brake()
+                return refuse(f"the actuators cannot be enabled: {exc}")
             self._emit(("open", (self.session, now)))
-            self.robot.enable()
             self._transition(State.RUNNING, f"session {self.session} started")
             return wire.reply(True, self.state.value, session=self.session)
         if cmd.verb == "pause":

@@ -29,6 +29,9 @@ R_FW is the +90 deg rotation about x, (x, y, z)_W -> (x, -z, y)_F: x is kept, th
 z_F (z points from the fixed platform to the mobile one) and the frame stays right-handed.  It fixes only
 the up axis: the yaw about z_F and the translation t_FW depend on where the ground plane was set and must
 be measured on the installed robot (calibrate them, or stream Z-up and set R_FW accordingly).
+The lab's own node (kinematics.md [S1], ``PRModel::OptiTrack::PosOriPM``) avoids that calibration by
+building {F} and {M} from three labeled markers on each platform every frame; this driver tracks one rigid
+body and takes R_FW, t_FW from its configuration instead.
 """
 
 from __future__ import annotations
@@ -627,7 +630,8 @@ class MocapTransform:
         object.__setattr__(self, "t_fw_m", _vector3(self.t_fw_m, "world_to_fixed_translation_m"))
         object.__setattr__(self, "r_mb", _rotation(self.r_mb, "body_in_mobile_rotation"))
         object.__setattr__(self, "pivot_to_om_m", _vector3(self.pivot_to_om_m, "pivot_to_om_m"))
-        if not (isinstance(self.units_to_m, int | float) and self.units_to_m > 0 and math.isfinite(self.units_to_m)):
+        u = self.units_to_m
+        if not (isinstance(u, int | float) and not isinstance(u, bool) and u > 0 and math.isfinite(u)):
             raise NatNetConfigError("units_to_m must be a positive scale in m per scene unit")
 
     def convert(self, position: Sequence[float], quaternion_xyzw: Sequence[float]) -> PlatformPose:
@@ -659,6 +663,13 @@ class MocapTransform:
 Y_UP_TO_F: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 0.0, -1.0), (0.0, 1.0, 0.0))
 """Default R_FW: Motive's default Y-up world to {F} z-up, (x, y, z)_W -> (x, -z, y)_F (+90 deg about x)."""
 IDENTITY3: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+
+
+def _floats(value: object, name: str) -> Array:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise NatNetConfigError(f"{name} must be numbers, got {value!r}") from None
 
 
 def _ipv4(value: object, name: str) -> ipaddress.IPv4Address:
@@ -746,10 +757,11 @@ class NatNetConfig:
 
     def __post_init__(self) -> None:
         for name in ("world_to_fixed_rotation", "body_in_mobile_rotation"):
-            arr = np.asarray(getattr(self, name), dtype=float)
-            object.__setattr__(self, name, tuple(tuple(float(v) for v in row) for row in arr.reshape(-1, 3)))
+            r = _rotation(_floats(getattr(self, name), name), name)
+            object.__setattr__(self, name, tuple(tuple(float(v) for v in row) for row in r))
         for name in ("world_to_fixed_translation_m", "pivot_to_om_m"):
-            object.__setattr__(self, name, tuple(float(v) for v in np.asarray(getattr(self, name)).ravel()))
+            v = _vector3(_floats(getattr(self, name), name), name)
+            object.__setattr__(self, name, tuple(float(x) for x in v))
         _ipv4(self.server_address, "server_address")
         _ipv4(self.local_address, "local_address")
         if not _ipv4(self.multicast_group, "multicast_group").is_multicast:
@@ -850,7 +862,6 @@ class NatNetClient:
         self._latest: tuple[PoseSample, PoseDiagnostics | None] = (_NO_SAMPLE, None)  # replaced whole, atomically
         self._server_info: ServerInfo | None = None
         self._rigid_body_names: dict[int, str] = {}
-        self._stats = NatNetStats()
         self._counts = dict.fromkeys(("received", "frames", "malformed", "dropped", "absent", "lost", "errors"), 0)
         self._keepalives = 0
         self._last_error = ""
@@ -947,6 +958,14 @@ class NatNetClient:
 
     # -- the PoseSource interface and diagnostics ------------------------------------------------------
 
+    def latest(self) -> tuple[PoseSample, PoseDiagnostics | None]:
+        """The latest sample and the diagnostics of the same frame (``read_pose`` rules); never blocks."""
+        s, d = self._latest
+        stale = self.config.stale_after_s
+        if stale is not None and s.valid and time.monotonic() - s.t_s > stale:
+            return PoseSample(s.t_s, _NAN_Y, False), d
+        return s, d
+
     def read_pose(self) -> PoseSample:
         """The latest sample of the configured rigid body; never blocks.
 
@@ -958,11 +977,7 @@ class NatNetClient:
             latest frame, or (``stale_after_s``) too old; with nothing received yet ``t_s`` is -inf, so any
             age check trips.
         """
-        s = self._latest[0]
-        stale = self.config.stale_after_s
-        if stale is not None and s.valid and time.monotonic() - s.t_s > stale:
-            return PoseSample(s.t_s, _NAN_Y, False)
-        return s
+        return self.latest()[0]
 
     def diagnostics(self) -> PoseDiagnostics | None:
         """What the latest used frame said about the rigid body (residuals, latency), or None."""
@@ -1025,8 +1040,8 @@ class NatNetClient:
                     self._send(NAT_CONNECT, connect_payload())
                     next_connect = now + c.connect_retry_s
                 if not c.use_multicast and now >= next_keepalive:
-                    self._send(NAT_KEEPALIVE)
                     self._keepalives += 1
+                    self._send(NAT_KEEPALIVE)
                     next_keepalive = now + c.keepalive_period_s
                 deadline = now + 0.05  # the stop flag is checked at least this often [s]
                 if not self._got_server.is_set():

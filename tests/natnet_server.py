@@ -134,8 +134,8 @@ def frame_payload(
     version: tuple[int, int],
     frame_number: int,
     bodies: Sequence[Body],
-    extras: Extras = Extras(),  # noqa: B008 - frozen, never mutated
-    suffix: Suffix = Suffix(),  # noqa: B008
+    extras: Extras = Extras(),
+    suffix: Suffix = Suffix(),
     *,
     ptp_in_40: bool = False,
 ) -> bytes:
@@ -233,7 +233,6 @@ def malformed_datagram(kind: str, version: tuple[int, int], bodies: Sequence[Bod
     if kind == "trailing":
         return pack(FRAMEOFDATA, good + b"\0\0\0")
     v41 = tuple(version) >= (4, 1)
-    rb_count_at = 4 + 3 * (8 if v41 else 4) - (4 if v41 else 0)  # after frame number, 2 empty sections
     rb_count_at = 4 + 2 * (8 if v41 else 4)
     if kind == "huge_count":
         return pack(FRAMEOFDATA, good[:rb_count_at] + struct.pack("<i", 1_000_000) + good[rb_count_at + 4 :])
@@ -320,6 +319,7 @@ class SimNatNetServer:
     body_names: dict[int, str] = field(default_factory=lambda: {1: "platform"})
     latency_ticks: int = 20_000  # transmit - mid-exposure [ticks] = 2 ms at CLOCK_HZ
     host: str = "127.0.0.1"
+    stream_to_clients: bool = True  # False: frames go only to extra_targets and the multicast group
 
     def __post_init__(self) -> None:
         if not _loopback(self.host):
@@ -390,7 +390,7 @@ class SimNatNetServer:
         if to is not None:
             return [to]
         with self._lock:
-            targets = [*self.clients, *self.extra_targets]
+            targets = [*(self.clients if self.stream_to_clients else ()), *self.extra_targets]
         return targets + ([self._multicast] if self._multicast else [])
 
     def send_datagram(self, data: bytes, to: tuple[str, int] | None = None) -> None:
@@ -400,7 +400,7 @@ class SimNatNetServer:
     def send_frame(
         self,
         bodies: Sequence[Body],
-        extras: Extras = Extras(),  # noqa: B008
+        extras: Extras = Extras(),
         to: tuple[str, int] | None = None,
         frame_number: int | None = None,
     ) -> SentFrame:
@@ -432,7 +432,7 @@ class SimNatNetServer:
         bodies_at: Callable[[int, float], Sequence[Body]],
         rate_hz: float = 120.0,
         duration_s: float = 1.0,
-        extras: Extras = Extras(),  # noqa: B008
+        extras: Extras = Extras(),
     ) -> None:
         """Stream ``bodies_at(k, t_s)`` at ``rate_hz`` on absolute deadlines for ``duration_s``, in a thread."""
         self.stop_stream()
