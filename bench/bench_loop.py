@@ -30,9 +30,27 @@ from controlcore.profiles import lab_table
 from controlcore.service import zenoh_config
 
 
+def bare_loop(seconds: float) -> np.ndarray:
+    """The floor of this machine: an empty Python loop on the same absolute deadlines [ms late]."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+    except (AttributeError, OSError):
+        pass
+    period = 10_000_000
+    deadline = time.monotonic_ns() + period
+    late = []
+    for _ in range(int(seconds * 100)):
+        while (remaining := deadline - time.monotonic_ns()) > 0:
+            time.sleep(remaining / 1e9)
+        late.append(time.monotonic_ns() - deadline)
+        deadline += period
+    return np.array(late) / 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--baseline-s", type=float, default=60.0, help="length of the empty-loop baseline run")
     args = ap.parse_args()
     seconds = args.minutes * 60.0
     with socket.socket() as s:
@@ -110,6 +128,12 @@ def main() -> None:
         f"0 missed ticks {'PASS' if loop['missed'] == 0 else 'MISS'}"
     )
     print(f"  publish -> receive (second process)  median {np.median(latency):.3f} ms  p99 {p(latency, 99):.3f} ms")
+    base = bare_loop(args.baseline_s)
+    print(
+        f"baseline, an empty Python loop on the same deadlines for {args.baseline_s:.0f} s: jitter median "
+        f"{np.median(base):.3f} ms, p99 {p(base, 99):.3f} ms, max {base.max():.3f} ms, "
+        f"missed {int((base // 10).sum())}"
+    )
 
 
 if __name__ == "__main__":

@@ -80,15 +80,32 @@ class ControllerConfig:
 
     @classmethod
     def build(cls, **overrides: object) -> ControllerConfig:
-        """The defaults with overrides; a dt_s override carries to the PD+G and evader periods."""
+        """The defaults with overrides; a dt_s override carries to the PD+G and evader periods.
+
+        ``pdg`` and ``evader`` may be given as objects or as dicts of their fields (from JSON), and
+        sequences where the config holds tuples; an unknown field raises ValueError naming it.
+        """
         dt = overrides.get("dt_s", cls.dt_s)
-        pdg = overrides.pop("pdg", PDGGains())
-        evader = overrides.pop("evader", EvaderParams())
-        return cls(
-            pdg=dataclasses.replace(pdg, dt_s=dt),  # type: ignore[type-var]
-            evader=dataclasses.replace(evader, dt_s=dt),  # type: ignore[type-var]
-            **overrides,  # type: ignore[arg-type]
-        )
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(overrides) - known)
+        if unknown:
+            raise ValueError(f"unknown controller setting {unknown[0]!r}")
+        nested = {"pdg": PDGGains, "evader": EvaderParams}
+        for name, kind in nested.items():
+            value = overrides.pop(name, kind())
+            if isinstance(value, dict):
+                fields = {f.name for f in dataclasses.fields(kind)}
+                bad = sorted(set(value) - fields)
+                if bad:
+                    raise ValueError(f"unknown {name} setting {bad[0]!r}")
+                value = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+            if not isinstance(value, kind):
+                raise ValueError(f"{name} must be a {kind.__name__} or an object of its fields")
+            overrides[name] = dataclasses.replace(value, dt_s=dt)
+        for k, v in list(overrides.items()):
+            if isinstance(v, list):
+                overrides[k] = tuple(v)
+        return cls(**overrides)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)

@@ -21,9 +21,12 @@ faulted.  The core never depends on the backend: a session runs to its end or st
 
 from __future__ import annotations
 
+import gc
 import json
 import math
+import os
 import queue
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -50,6 +53,8 @@ REPLY_TIMEOUT_S = 0.5
 STOP_RAMP_S = 1.0  # the phase slows from full speed to a halt over this time on "stop"
 STOP_REST_M_S = 1e-4  # then the reference is at rest when its speed is below this [m/s]
 LOG_PAGE_ROWS = 10_000
+REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the control thread, where the OS allows it
+GIL_SWITCH_S = 0.001  # a thread waiting for the GIL gets it within about this long
 
 
 class State(StrEnum):
@@ -199,7 +204,20 @@ class CoreService:
         self.close()
 
     # ---------------------------------------------------------------- control thread
+    def _realtime_setup(self) -> None:
+        """Best effort, on the control thread: FIFO priority if the OS grants it, shorter GIL hand-offs,
+        and the start-up heap frozen out of the garbage collector so a full collection stays short."""
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+            self.stats["realtime_priority"] = True
+        except (AttributeError, OSError):
+            self.stats["realtime_priority"] = False
+        sys.setswitchinterval(GIL_SWITCH_S)
+        gc.collect()
+        gc.freeze()
+
     def _control_loop(self) -> None:
+        self._realtime_setup()
         period = round(self.cfg.dt_s * 1e9)
         deadline = time.monotonic_ns() + period
         last_start = None
@@ -385,6 +403,7 @@ class CoreService:
             if self.cfg.log_dir is not None and log_path(self.cfg.log_dir, self.session).exists():
                 return refuse(f"session {self.session} already has a log: load it under a new session id")
             self._controller.start(q)
+            self._watchdog.tau_max_n = self._controller.config.pdg.tau_max_n
             self._watchdog.reset(y, now)
             self._last_tau, self._last_omega = None, math.inf
             self._stop_rate = 1.0

@@ -256,3 +256,91 @@ def test_a_session_id_is_never_reused(core):
     assert load(core, "s-once", rows=100)["ok"]
     r = core.cmd("start")
     assert r["ok"] is False and "already has a log" in r["reason"]
+
+
+def _fault_reaction(core: Core, session: str, inject, cause: str, profile=None, params=None) -> float:
+    payload = {"session": session, "profile": (T1[:3000] if profile is None else profile).tolist()}
+    if params:
+        payload["params"] = params
+    r = core.cmd("load", payload)
+    assert r["ok"], r
+    assert core.cmd("start")["ok"]
+    time.sleep(0.3)
+    t_inject = core.robot.time_s
+    inject()
+    st = core.wait_state("faulted", timeout=5)
+    assert cause in st["fault"], st["fault"]
+    fault = [e for e in core.events if e["kind"] == "fault"][-1]
+    assert cause in fault["text"]
+    assert core.robot._plant.braked
+    return fault["t_s"] - t_inject
+
+
+def test_a_slipped_encoder_beyond_the_range_faults(core):
+    reaction = _fault_reaction(
+        core,
+        "s-range",
+        lambda: setattr(core.robot.faults, "encoder_offset_m", (0.0, 0.0, 0.0, 0.3)),
+        "beyond its range",
+    )
+    assert reaction <= 0.05
+
+
+def test_encoders_without_a_forward_kinematics_solution_fault(core):
+    reaction = _fault_reaction(
+        core,
+        "s-fk",
+        lambda: setattr(core.robot.faults, "encoder_offset_m", (0.0, 0.0, 0.0, 0.15)),
+        "forward kinematics of the encoders failed",
+    )
+    assert reaction <= 0.05
+
+
+def test_a_wrench_beyond_the_sensor_range_faults(core):
+    def kick():
+        core.robot._patient = __import__("drivers.sim.patient", fromlist=["Patient"]).Patient(
+            PatientSpec(script=((0.0, (0.0, 1200.0, 0.0, 0.0)),)), T1[0]
+        )
+
+    reaction = _fault_reaction(core, "s-kick", kick, "beyond the sensor's range")
+    assert reaction <= 0.05
+
+
+def test_sustained_force_saturation_faults(core):
+    # a drive limited to 50 N cannot carry the platform's weight on the central limb (about 90 N)
+    r = core.cmd("load", {"session": "s-sat", "profile": T1[:3000].tolist(), "params": {"pdg": {"tau_max_n": 50.0}}})
+    assert r["ok"], r
+    assert core.cmd("start")["ok"]
+    st = core.wait_state("faulted", timeout=5)
+    assert "saturated" in st["fault"]
+    started = [e for e in core.events if e.get("to") == "running"][-1]["t_s"]
+    fault = [e for e in core.events if e["kind"] == "fault"][-1]["t_s"]
+    assert fault - started <= 0.05 + 0.01 + 1e-9  # 50 ms of saturation, then the next tick
+
+
+def test_client_mode_through_a_router(tmp_path):
+    port = free_port()
+    router = zenoh.open(zenoh_config(mode="router", listen=[f"tcp/127.0.0.1:{port}"]))
+    robot = SimRobot(T1[0], PatientSpec(), seed=2)
+    service = CoreService(
+        robot,
+        ServiceConfig(robot="routed", log_dir=tmp_path),
+        zenoh_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]),
+        advance=robot.advance,
+        clock=lambda: robot.time_s,
+    )
+    service.start()
+    client = zenoh.open(zenoh_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        got = []
+        client.declare_subscriber("genu/routed/state", lambda s: got.append(json.loads(s.payload.to_bytes())))
+        deadline = time.monotonic() + 10
+        while len(got) < 10 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(got) >= 10 and got[-1]["robot"] == "routed"
+        status = json.loads(next(iter(client.get("genu/routed/cmd/status", timeout=5))).ok.payload.to_bytes())
+        assert status["ok"] and status["state"] == "idle"
+    finally:
+        client.close()
+        service.close()
+        router.close()

@@ -62,6 +62,7 @@ class SimFaults:
     pose_nan: bool = False  # the motion capture delivers NaN
     wrench_nan: bool = False
     encoder_nan: bool = False
+    encoder_offset_m: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # a slipped encoder
 
 
 class SimRobot:
@@ -163,7 +164,7 @@ class SimRobot:
         if self.faults.encoder_nan:
             return np.full(4, np.nan)
         res = self.config.encoder_resolution_m
-        return np.round(q / res) * res
+        return np.round((q + np.asarray(self.faults.encoder_offset_m)) / res) * res
 
     def command_force(self, tau_n: Array) -> Array:
         tau = np.asarray(tau_n, dtype=float)
