@@ -221,6 +221,7 @@ def test_sensor_faults_stop_the_robot_and_name_the_cause_within_50_ms(core, faul
     faults = [e for e in core.events if e["kind"] == "fault"]
     assert faults and cause in faults[-1]["text"]
     reaction = faults[-1]["t_s"] - t_inject  # simulated time: the loop's own clock
+    print(f"fault {fault}: {cause!r} after {reaction * 1e3:.0f} ms")
     stale = 0.05 if "stale" in cause else 0.0
     assert reaction - stale <= 0.05 + 1e-9
     assert core.robot._plant.braked
@@ -273,6 +274,7 @@ def _fault_reaction(core: Core, session: str, inject, cause: str, profile=None, 
     fault = [e for e in core.events if e["kind"] == "fault"][-1]
     assert cause in fault["text"]
     assert core.robot._plant.braked
+    print(f"fault {session}: {cause!r} after {(fault['t_s'] - t_inject) * 1e3:.0f} ms")
     return fault["t_s"] - t_inject
 
 
@@ -315,6 +317,7 @@ def test_sustained_force_saturation_faults(core):
     assert "saturated" in st["fault"]
     started = [e for e in core.events if e.get("to") == "running"][-1]["t_s"]
     fault = [e for e in core.events if e["kind"] == "fault"][-1]["t_s"]
+    print(f"fault s-sat: 'saturated' {(fault - started) * 1e3:.0f} ms after the start")
     assert fault - started <= 0.05 + 0.01 + 1e-9  # 50 ms of saturation, then the next tick
 
 
