@@ -6,8 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
+from controlcore.evader import EvaderParams
 from controlcore.experiment import Trace
-from controlcore.tracking import DET_JD_LIM, OMEGA_LIM_DEG
+
+# the paper's thresholds (sec. VII.B), drawn on the index plots
+OMEGA_LIM_DEG = EvaderParams.omega_lim_deg
+DET_JD_LIM = EvaderParams.det_lim
 
 __all__ = ["write_figures"]
 

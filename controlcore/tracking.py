@@ -22,9 +22,6 @@ __all__ = ["TickRecord", "reference_lengths", "track", "validate_profile"]
 
 Array = NDArray[np.float64]
 
-OMEGA_LIM_DEG = 2.0  # paper sec. VII.B
-DET_JD_LIM = 0.015
-
 
 @dataclass(frozen=True)
 class TickRecord:
@@ -35,11 +32,6 @@ class TickRecord:
     y_meas: Array
     tau_n: Array
     indices: PoseIndices
-
-    @property
-    def singular(self) -> bool:
-        """Below either of the paper's evader thresholds (Omega_lim = 2 deg, |J_D|_lim = 0.015)."""
-        return self.indices.omega_min_deg < OMEGA_LIM_DEG or abs(self.indices.det_jd) < DET_JD_LIM
 
 
 def validate_profile(profile: Array, within_limits: bool = False) -> None:

@@ -116,17 +116,19 @@ def test_demo_rejects_a_bad_table_naming_row_and_column(tmp_path):
 
 
 def test_demo_runs_the_simulated_robot_and_prints_live_indices():
-    res = genu("demo", "--speed", "0", "--duration", "16")
+    res = genu("demo", "--speed", "0", "--duration", "20")
     assert res.returncode == 0, res.stderr
     lines = res.stdout.strip().splitlines()
+    assert "Type II evader" in lines[0]
     ticks = [ln for ln in lines if ln.startswith("t ")]
-    assert len(ticks) == 33  # every 0.5 s over 16 s, plus the last tick
+    assert len(ticks) == 41  # every 0.5 s over 20 s, plus the last tick
     assert "Omega_min" in ticks[0] and "(3-4)" in ticks[-1]
-    assert "SINGULAR" not in ticks[0] and "SINGULAR" in ticks[-1]  # T1 runs into the limbs 3-4 singularity
+    assert "evader   off" in ticks[0] and "SINGULAR" not in ticks[0]
+    assert "evader   off" not in ticks[-1]  # T1 runs into the limbs 3-4 singularity and the evader pushes
     summary = lines[-1]
-    assert summary.startswith("done: 1600 ticks")
-    rms_mm = float(summary.split("joint tracking RMS ")[1].split(" mm")[0])
-    assert rms_mm < 0.5
+    assert summary.startswith("done: 2000 ticks")
+    lowest = float(summary.split("Omega_min lowest ")[1].split(" deg")[0])
+    assert 1.0 <= lowest < 2.0  # kept off the singularity (without the evader T1 reaches 0.13 deg)
 
 
 def _table(path: Path, rows: list[str], header: str | None = None) -> Path:
