@@ -318,9 +318,12 @@ class CoreService:
                 if out is not None and self.state in MOVING:
                     self._last_tau = robot.command_force(out.tau)
                     self._last_omega = out.indices.omega_min_deg
-                    if out.evader_active != self._evader_was:
-                        self._evader_was = out.evader_active
-                        kind = "evader_enter" if out.evader_active else "evader_exit"
+                    # engaged while below a threshold or while its integrators still push (eq. 25): the
+                    # bare threshold flag flickers as the evader holds Omega_min at its limit
+                    engaged = out.evader_active or bool(np.any(out.f_eva))
+                    if engaged != self._evader_was:
+                        self._evader_was = engaged
+                        kind = "evader_enter" if engaged else "evader_exit"
                         self._event(
                             kind,
                             f"{kind.replace('_', ' ')}: limbs {out.indices.pair[0] + 1} and "

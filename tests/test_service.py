@@ -347,3 +347,13 @@ def test_client_mode_through_a_router(tmp_path):
         client.close()
         service.close()
         router.close()
+
+
+def test_evader_entries_and_exits_are_events_without_flicker(core):
+    assert core.cmd("load", {"session": "s-evade", "profile": T1[1300:2100].tolist()})["ok"]
+    assert core.cmd("start")["ok"]
+    core.wait_state("finished", timeout=30)
+    time.sleep(0.2)
+    kinds = [e["kind"] for e in core.events if e["kind"].startswith("evader")]
+    assert kinds[:1] == ["evader_enter"] and 1 <= kinds.count("evader_enter") <= 3
+    assert "limbs 3 and 4" in next(e["text"] for e in core.events if e["kind"] == "evader_enter")
