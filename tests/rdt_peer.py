@@ -1,6 +1,6 @@
 """A simulated ATI Net F/T / Schunk NetBox: the RDT side of the box, on 127.0.0.1 only.
 
-Written from shared/spec/protocols.md sec. 2 with its own packing, independently of drivers/netft.py,
+Written from shared/spec/protocols.md sec. 2 with its own packing, independently of drivers/netft,
 so that one misreading of the wire format cannot cancel out between driver and peer.
 
 Behaviour:
