@@ -52,6 +52,7 @@ __all__ = ["CoreService", "ServiceConfig", "State", "zenoh_config"]
 REPLY_TIMEOUT_S = 0.5
 STOP_RAMP_S = 1.0  # the phase slows from full speed to a halt over this time on "stop"
 STOP_REST_M_S = 1e-4  # then the reference is at rest when its speed is below this [m/s]
+STOP_SETTLE_S = 2.0  # ... or the brakes close this long after the ramp whatever the reference does
 LOG_PAGE_ROWS = 10_000
 REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the control thread, where the OS allows it
 GIL_SWITCH_S = 0.001  # a thread waiting for the GIL gets it within about this long
@@ -141,6 +142,7 @@ class CoreService:
         self._closing = threading.Event()
         self._watchdog = Watchdog(config.safety, ControllerConfig().pdg.tau_max_n)
         self._stop_rate = 1.0
+        self._stop_elapsed = 0.0
         self._seq = 0
         self._evader_was = False
         self._last_tau: np.ndarray | None = None
@@ -310,9 +312,14 @@ class CoreService:
                 elif self.state == State.STOPPING:
                     self._stop_rate = max(0.0, self._stop_rate - self.cfg.dt_s / STOP_RAMP_S)
                     out = ctrl.tick(m, self._stop_rate)
+                    self._stop_elapsed += self.cfg.dt_s
                     if self._stop_rate == 0.0 and np.abs(out.qd_ref).max() < STOP_REST_M_S:
                         robot.brake()
                         self._transition(State.STOPPED, "stopped at rest along the exercise")
+                    elif self._stop_elapsed >= STOP_RAMP_S + STOP_SETTLE_S:
+                        # a patient still pushing keeps the admittance moving the reference: brake anyway
+                        robot.brake()
+                        self._transition(State.STOPPED, "stopped: braked while the reference still moved")
                 else:
                     out = ctrl.tick(m)
                 if out is not None and self.state in MOVING:
@@ -433,6 +440,7 @@ class CoreService:
             if st not in (State.RUNNING, State.PAUSED):
                 return refuse(f"nothing to stop while {st.value}")
             self._stop_rate = 1.0
+            self._stop_elapsed = 0.0
             self._transition(State.STOPPING, "stopping along the exercise")
             return wire.reply(True, self.state.value)
         return refuse(f"unknown command {cmd.verb!r}")

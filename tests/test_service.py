@@ -357,3 +357,18 @@ def test_evader_entries_and_exits_are_events_without_flicker(core):
     kinds = [e["kind"] for e in core.events if e["kind"].startswith("evader")]
     assert kinds[:1] == ["evader_enter"] and 1 <= kinds.count("evader_enter") <= 3
     assert "limbs 3 and 4" in next(e["text"] for e in core.events if e["kind"] == "evader_enter")
+
+
+def test_stop_brakes_even_while_a_patient_keeps_pushing(tmp_path):
+    c = Core(tmp_path, y0=lab_table("T2")[0], patient=PatientSpec(script=((0.0, (0.0, 0.0, 0.0, 6.0)),)))
+    try:
+        profile = np.tile(lab_table("T2")[0], (3000, 1)).tolist()
+        assert c.cmd("load", {"session": "s-push", "profile": profile})["ok"] and c.cmd("start")["ok"]
+        time.sleep(0.5)
+        assert c.cmd("stop")["ok"]
+        st = c.wait_state("stopped", timeout=10)
+        stopping = [s for s in c.states if s["state"] == "stopping"]
+        assert len(stopping) <= 100 * (1.0 + 2.0) + 5  # the ramp plus at most the settle time
+        assert st["fault"] is None and c.robot._plant.braked
+    finally:
+        c.close()
