@@ -304,6 +304,98 @@ def cmd_core(args: argparse.Namespace) -> int:
     return 0
 
 
+def _backend_settings():
+    from pydantic import ValidationError
+
+    from backend.config import Settings
+
+    try:
+        return Settings()
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        field = "GENU_" + "_".join(str(p) for p in err["loc"]).upper()
+        raise UsageError(f"{field}: {err['msg'].removeprefix('Value error, ')}") from None
+
+
+def _redacted(url: str) -> str:
+    from sqlalchemy import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def _migrate(database_url: str) -> None:
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from backend.migrate import upgrade_to_head
+
+    try:
+        upgrade_to_head(database_url)
+    except (SQLAlchemyError, OSError) as exc:
+        reason = str(getattr(exc, "orig", None) or exc).strip().splitlines()[0]
+        raise UsageError(f"cannot open the database {_redacted(database_url)}: {reason}") from None
+
+
+def cmd_api(args: argparse.Namespace) -> int:
+    if not 1 <= args.port <= 65535:
+        raise UsageError(f"--port must be between 1 and 65535, got {args.port}")
+    settings = _backend_settings()
+    _migrate(settings.database_url)
+    import uvicorn
+
+    from backend.main import create_app
+
+    print(f"genu api: http://{args.host}:{args.port} on {_redacted(settings.database_url)}", flush=True)
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info")
+    return 0
+
+
+def _read_password(from_stdin: bool) -> str:
+    if from_stdin:
+        return sys.stdin.readline().rstrip("\r\n")
+    import getpass
+
+    try:
+        first = getpass.getpass("Password: ")
+        second = getpass.getpass("Password (again): ")
+    except EOFError:
+        raise UsageError("no password given (use --password-stdin to pipe one)") from None
+    if first != second:
+        raise UsageError("the two passwords differ")
+    return first
+
+
+def cmd_admin_create_user(args: argparse.Namespace) -> int:
+    import re
+
+    from backend.crud.errors import Conflict
+    from backend.crud.users import create_user
+    from backend.security import MIN_PASSWORD_LENGTH
+    from db.engine import make_engine, make_sessionmaker
+    from db.models import ROLES
+
+    if args.role not in ROLES:
+        raise UsageError(f"--role must be one of {', '.join(ROLES)}, got {args.role!r}")
+    if not re.fullmatch(r"[A-Za-z0-9._@-]{1,64}", args.name):
+        raise UsageError(f"NAME must be 1 to 64 letters, digits or . _ @ -, got {args.name!r}")
+    password = _read_password(args.password_stdin)
+    if not password:
+        raise UsageError("the password must not be empty")
+    if len(password) < MIN_PASSWORD_LENGTH:
+        raise UsageError(f"the password must have at least {MIN_PASSWORD_LENGTH} characters")
+    settings = _backend_settings()
+    _migrate(settings.database_url)
+    engine = make_engine(settings.database_url)
+    try:
+        with make_sessionmaker(engine)() as session:
+            user = create_user(session, None, args.name, args.role, password)
+    except Conflict:
+        raise UsageError(f"a user named {args.name!r} already exists") from None
+    finally:
+        engine.dispose()
+    print(f"genu admin: created {user.role} {user.name!r} (id {user.id}) in {_redacted(settings.database_url)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="genu", description="genu: knee-rehabilitation robot control core and clinic service")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -358,6 +450,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mocap-body", type=int, default=1, help="lab: the platform's rigid-body id in Motive")
     p.add_argument("--ft-address", help="lab: the Net F/T box's IPv4 address (RDT, UDP 49152)")
     p.set_defaults(func=cmd_core)
+
+    p = sub.add_parser("api", help="the clinic service: REST API (FastAPI under uvicorn), migrations at start")
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on")
+    p.add_argument("--port", type=int, default=8000, help="TCP port")
+    p.set_defaults(func=cmd_api)
+
+    p = sub.add_parser("admin", help="administration of the clinic database (GENU_DATABASE_URL)")
+    admin = p.add_subparsers(dest="admin_command", required=True, parser_class=_Parser)
+    p = admin.add_parser("create-user", help="create an account (e.g. the first admin); migrates first")
+    p.add_argument("name", metavar="NAME", help="login name")
+    p.add_argument("--role", required=True, help="admin | therapist | viewer")
+    p.add_argument("--password-stdin", action="store_true", help="read the password from stdin's first line")
+    p.set_defaults(func=cmd_admin_create_user)
     return parser
 
 

@@ -1,0 +1,1 @@
+"""The clinic service: FastAPI over ``db`` (see ``backend.main.create_app``)."""

@@ -1,0 +1,13 @@
+"""Collects the resource routers mounted under ``/api/v1``."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from backend.api.routes import audit, auth, patients, users
+
+api_router = APIRouter()
+api_router.include_router(auth.router)
+api_router.include_router(users.router)
+api_router.include_router(patients.router)
+api_router.include_router(audit.router)

@@ -1,0 +1,26 @@
+"""The audit trail (admin only), newest first."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query
+
+from backend.crud import audit as crud
+from backend.deps import AdminUser, SessionDep
+from backend.schemas.audit import AuditList, AuditPublic
+
+router = APIRouter(prefix="/audit", tags=["audit"])
+
+
+@router.get("")
+def list_audit(
+    session: SessionDep,
+    _: AdminUser,
+    entity: Annotated[str | None, Query(description="user or patient")] = None,
+    entity_id: Annotated[int | None, Query()] = None,
+    skip: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> AuditList:
+    rows, count = crud.list_entries(session, entity, entity_id, skip, limit)
+    return AuditList(data=[AuditPublic.model_validate(r) for r in rows], count=count)

@@ -1,0 +1,35 @@
+"""Login (OAuth2 password form) and the current account."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi.security import OAuth2PasswordRequestForm
+
+from backend.crud import users as crud
+from backend.deps import CurrentUser, SessionDep, SettingsDep
+from backend.schemas.auth import Token
+from backend.schemas.users import UserPublic
+
+router = APIRouter(prefix="/auth", tags=["auth"])
+
+
+@router.post("/login")
+def login(session: SessionDep, settings: SettingsDep, form: Annotated[OAuth2PasswordRequestForm, Depends()]) -> Token:
+    """Form fields ``username`` and ``password``; 401 if wrong or the account is inactive."""
+    result = crud.login(session, form.username, form.password, settings.token_ttl_s)
+    if result is None:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "username or password: incorrect (or the account is inactive)",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    token, row = result
+    return Token(access_token=token, expires_at=row.expires_at)
+
+
+@router.get("/me")
+def me(user: CurrentUser) -> UserPublic:
+    """The account holding the token (any role)."""
+    return UserPublic.model_validate(user)

@@ -1,0 +1,49 @@
+"""Patients: any role reads, therapists write; DELETE archives (a patient is never removed)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, status
+
+from backend.crud import patients as crud
+from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.schemas.patients import PatientCreate, PatientPublic, PatientsPublic, PatientUpdate
+
+router = APIRouter(prefix="/patients", tags=["patients"])
+
+
+@router.get("")
+def list_patients(
+    session: SessionDep,
+    _: ReaderUser,
+    q: Annotated[str | None, Query(max_length=128, description="part of the code or name")] = None,
+    archived: Annotated[bool, Query(description="include archived patients")] = False,
+    skip: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+) -> PatientsPublic:
+    rows, count = crud.list_patients(session, q, archived, skip, limit)
+    return PatientsPublic(data=[PatientPublic.model_validate(p) for p in rows], count=count)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def create_patient(session: SessionDep, user: TherapistUser, body: PatientCreate) -> PatientPublic:
+    """409 ``code: already used by another patient`` on a taken code."""
+    return PatientPublic.model_validate(crud.create_patient(session, user, body.model_dump()))
+
+
+@router.get("/{patient_id}")
+def get_patient(session: SessionDep, _: ReaderUser, patient_id: int) -> PatientPublic:
+    return PatientPublic.model_validate(crud.get_patient(session, patient_id))
+
+
+@router.patch("/{patient_id}")
+def update_patient(session: SessionDep, user: TherapistUser, patient_id: int, body: PatientUpdate) -> PatientPublic:
+    changes = body.model_dump(exclude_unset=True)
+    return PatientPublic.model_validate(crud.update_patient(session, user, patient_id, changes))
+
+
+@router.delete("/{patient_id}")
+def archive_patient(session: SessionDep, user: TherapistUser, patient_id: int) -> PatientPublic:
+    """Archives the patient and returns it (restore with PATCH ``{"archived": false}``)."""
+    return PatientPublic.model_validate(crud.archive_patient(session, user, patient_id))

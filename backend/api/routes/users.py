@@ -1,0 +1,42 @@
+"""Accounts (admin only)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, status
+
+from backend.crud import users as crud
+from backend.deps import AdminUser, SessionDep
+from backend.schemas.users import UserCreate, UserPublic, UsersPublic, UserUpdate
+
+router = APIRouter(prefix="/users", tags=["users"])
+
+
+@router.get("")
+def list_users(
+    session: SessionDep,
+    _: AdminUser,
+    skip: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+) -> UsersPublic:
+    rows, count = crud.list_users(session, skip, limit)
+    return UsersPublic(data=[UserPublic.model_validate(u) for u in rows], count=count)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def create_user(session: SessionDep, admin: AdminUser, body: UserCreate) -> UserPublic:
+    """409 ``name: already used by another user`` on a taken name."""
+    return UserPublic.model_validate(crud.create_user(session, admin, body.name, body.role, body.password))
+
+
+@router.get("/{user_id}")
+def get_user(session: SessionDep, _: AdminUser, user_id: int) -> UserPublic:
+    return UserPublic.model_validate(crud.get_user(session, user_id))
+
+
+@router.patch("/{user_id}")
+def update_user(session: SessionDep, admin: AdminUser, user_id: int, body: UserUpdate) -> UserPublic:
+    """Role, active flag and/or password; deactivation revokes the account's tokens."""
+    changes = body.model_dump(exclude_unset=True)
+    return UserPublic.model_validate(crud.update_user(session, admin, user_id, changes))

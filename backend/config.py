@@ -1,0 +1,46 @@
+"""The one ``Settings`` class: built once at start (environment ``GENU_*``) and passed down.
+
+Nothing below ``create_app`` or the CLI reads the environment.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pydantic import Field, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+def default_data_dir() -> Path:
+    """``$XDG_DATA_HOME/genu``, or ``~/.local/share/genu`` when XDG_DATA_HOME is unset or empty."""
+    xdg = os.environ.get("XDG_DATA_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".local" / "share") / "genu"
+
+
+def default_database_url() -> str:
+    """SQLite in the user's data directory."""
+    return f"sqlite:///{default_data_dir() / 'genu.db'}"
+
+
+class Settings(BaseSettings):
+    """Configuration of the clinic service (env vars ``GENU_DATABASE_URL``, ``GENU_TOKEN_TTL_S``)."""
+
+    model_config = SettingsConfigDict(env_prefix="GENU_", extra="ignore")
+
+    database_url: str = Field(
+        default_factory=default_database_url,
+        description="SQLAlchemy URL: sqlite:///path or postgresql+psycopg://user:pw@host:port/db",
+    )
+    token_ttl_s: int = Field(default=8 * 3600, ge=60, le=30 * 86400, description="bearer token lifetime, in s")
+
+    @field_validator("database_url")
+    @classmethod
+    def _normalise_url(cls, v: str) -> str:
+        v = v.strip()
+        for prefix in ("postgres://", "postgresql://"):
+            if v.startswith(prefix):
+                return "postgresql+psycopg://" + v[len(prefix) :]
+        if v.startswith(("sqlite://", "postgresql+psycopg://")):
+            return v
+        raise ValueError("must start with sqlite:// or postgresql+psycopg:// (postgresql:// is accepted)")

@@ -1,0 +1,99 @@
+"""Patients: created, updated, archived (never deleted)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import func, or_, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from backend.crud import audit
+from backend.crud.errors import Conflict, NotFound
+from db.base import utcnow
+from db.models import Patient, User
+
+FIELDS = ("code", "name", "date_of_birth", "side", "notes", "archived_at")
+DUPLICATE_CODE = ("code", "already used by another patient")
+
+
+def get_patient(session: Session, patient_id: int) -> Patient:
+    patient = session.get(Patient, patient_id)
+    if patient is None:
+        raise NotFound("patient", patient_id)
+    return patient
+
+
+def list_patients(
+    session: Session, search: str | None, archived: bool, skip: int, limit: int
+) -> tuple[list[Patient], int]:
+    """Ordered by code. ``search`` matches code or name, case-insensitively, anywhere; archived patients
+    are included only when ``archived`` is true."""
+    q = select(Patient)
+    if not archived:
+        q = q.where(Patient.archived_at.is_(None))
+    if search:
+        pattern = "%" + search.lower().replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+        code, name = func.lower(Patient.code), func.lower(Patient.name)
+        q = q.where(or_(code.like(pattern, escape="\\"), name.like(pattern, escape="\\")))
+    count = session.scalar(select(func.count()).select_from(q.subquery())) or 0
+    return list(session.scalars(q.order_by(Patient.code).offset(skip).limit(limit)).all()), count
+
+
+def _code_taken(session: Session, code: str, other_than: int | None = None) -> bool:
+    q = select(Patient.id).where(Patient.code == code)
+    if other_than is not None:
+        q = q.where(Patient.id != other_than)
+    return session.scalar(q) is not None
+
+
+def _commit(session: Session) -> None:
+    try:
+        session.commit()
+    except IntegrityError:  # a concurrent insert won the race for the code
+        session.rollback()
+        raise Conflict(*DUPLICATE_CODE) from None
+
+
+def create_patient(session: Session, actor: User, data: dict[str, Any]) -> Patient:
+    if _code_taken(session, data["code"]):
+        raise Conflict(*DUPLICATE_CODE)
+    patient = Patient(**data)
+    session.add(patient)
+    try:
+        session.flush()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(*DUPLICATE_CODE) from None
+    audit.record(session, actor, "create", "patient", patient.id, None, audit.snapshot(patient, FIELDS))
+    _commit(session)
+    return patient
+
+
+def update_patient(session: Session, actor: User, patient_id: int, changes: dict[str, Any]) -> Patient:
+    """Apply the PATCH ``changes``; ``archived`` true/false archives or restores."""
+    patient = get_patient(session, patient_id)
+    if "code" in changes and _code_taken(session, changes["code"], other_than=patient.id):
+        raise Conflict(*DUPLICATE_CODE)
+    before = audit.snapshot(patient, FIELDS)
+    archived = changes.pop("archived", None)
+    for k, v in changes.items():
+        setattr(patient, k, v)
+    if archived is not None and archived != (patient.archived_at is not None):
+        patient.archived_at = utcnow() if archived else None
+    patient.updated_at = utcnow()
+    audit.record(session, actor, "update", "patient", patient.id, before, audit.snapshot(patient, FIELDS))
+    _commit(session)
+    return patient
+
+
+def archive_patient(session: Session, actor: User, patient_id: int) -> Patient:
+    """Archive (idempotent: archiving an archived patient changes nothing and records nothing)."""
+    patient = get_patient(session, patient_id)
+    if patient.archived_at is not None:
+        return patient
+    before = audit.snapshot(patient, FIELDS)
+    patient.archived_at = patient.updated_at = utcnow()
+    audit.record(session, actor, "archive", "patient", patient.id, before, audit.snapshot(patient, FIELDS))
+    _commit(session)
+    return patient

@@ -1,0 +1,91 @@
+"""Accounts and tokens."""
+
+from __future__ import annotations
+
+from datetime import timedelta
+
+from sqlalchemy import delete, func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from backend import security
+from backend.crud import audit
+from backend.crud.errors import Conflict, NotFound
+from db.base import utcnow
+from db.models import ROLES, ApiToken, User
+
+FIELDS = ("name", "role", "active")  # what the audit keeps (never the hash)
+
+
+def get_user(session: Session, user_id: int) -> User:
+    user = session.get(User, user_id)
+    if user is None:
+        raise NotFound("user", user_id)
+    return user
+
+
+def list_users(session: Session, skip: int, limit: int) -> tuple[list[User], int]:
+    count = session.scalar(select(func.count()).select_from(User)) or 0
+    return list(session.scalars(select(User).order_by(User.id).offset(skip).limit(limit)).all()), count
+
+
+def create_user(session: Session, actor: User | None, name: str, role: str, password: str) -> User:
+    """A new account; ``actor`` None means the command line. Raises Conflict on a taken name."""
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
+    if session.scalar(select(User.id).where(User.name == name)) is not None:
+        raise Conflict("name", "already used by another user")
+    user = User(name=name, role=role, password_hash=security.hash_password(password), active=True)
+    session.add(user)
+    try:
+        session.flush()
+        audit.record(session, actor, "create", "user", user.id, None, audit.snapshot(user, FIELDS))
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict("name", "already used by another user") from None
+    return user
+
+
+def update_user(session: Session, actor: User, user_id: int, changes: dict) -> User:
+    """Change role, active and/or password; deactivating an account also revokes its tokens."""
+    user = get_user(session, user_id)
+    before = audit.snapshot(user, FIELDS)
+    if "password" in changes:
+        user.password_hash = security.hash_password(changes.pop("password"))
+    for k, v in changes.items():
+        setattr(user, k, v)
+    if changes.get("active") is False:
+        session.execute(delete(ApiToken).where(ApiToken.user_id == user.id))
+    audit.record(session, actor, "update", "user", user.id, before, audit.snapshot(user, FIELDS))
+    session.commit()
+    return user
+
+
+def login(session: Session, name: str, password: str, ttl_s: int) -> tuple[str, ApiToken] | None:
+    """A new token for valid, active credentials, else None. Audited as ``login`` (no secrets)."""
+    user = session.scalar(select(User).where(User.name == name))
+    ok = security.verify_password(password, user.password_hash if user else None)
+    if user is None or not ok or not user.active:
+        return None
+    token = security.new_token()
+    now = utcnow()
+    row = ApiToken(
+        token_hash=security.token_digest(token),
+        user_id=user.id,
+        created_at=now,
+        expires_at=now + timedelta(seconds=ttl_s),
+    )
+    session.add(row)
+    session.execute(delete(ApiToken).where(ApiToken.user_id == user.id, ApiToken.expires_at <= now))
+    audit.record(session, user, "login", "user", user.id, None, None)
+    session.commit()
+    return token, row
+
+
+def user_for_token(session: Session, token: str) -> User | None:
+    """The active user holding this unexpired token, else None."""
+    row = session.scalar(select(ApiToken).where(ApiToken.token_hash == security.token_digest(token)))
+    if row is None or row.expires_at <= utcnow() or not row.user.active:
+        return None
+    return row.user

@@ -1,0 +1,42 @@
+"""The FastAPI application: ``create_app(settings)``; migrations are applied when it starts."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+import anyio
+from fastapi import FastAPI
+
+from backend import errors
+from backend.api.main import api_router
+from backend.api.routes import health
+from backend.config import Settings
+from backend.migrate import upgrade_to_head
+from db.engine import make_engine, make_sessionmaker
+
+API_PREFIX = "/api/v1"
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The app for ``settings`` (default: ``Settings()`` from the environment). ``/healthz`` and
+    ``/openapi.json`` at the root, everything else under ``/api/v1``."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        await anyio.to_thread.run_sync(upgrade_to_head, settings.database_url)
+        engine = make_engine(settings.database_url)
+        app.state.engine = engine
+        app.state.sessionmaker = make_sessionmaker(engine)
+        try:
+            yield
+        finally:
+            engine.dispose()
+
+    app = FastAPI(title="genu clinic service", version="0.1.0", lifespan=lifespan)
+    app.state.settings = settings
+    errors.install(app)
+    app.include_router(health.router)
+    app.include_router(api_router, prefix=API_PREFIX)
+    return app

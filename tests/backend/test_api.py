@@ -1,0 +1,208 @@
+"""The API over real HTTP (httpx to uvicorn on 127.0.0.1), on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+
+import httpx
+import pytest
+
+_ids = itertools.count(1)
+
+
+def unique(prefix: str) -> str:
+    return f"{prefix}{next(_ids)}"
+
+
+def login(server, name: str, password: str) -> httpx.Response:
+    return httpx.post(f"{server.url}/api/v1/auth/login", data={"username": name, "password": password})
+
+
+def client_for(server, name: str, password: str) -> httpx.Client:
+    r = login(server, name, password)
+    assert r.status_code == 200, r.text
+    token = r.json()["access_token"]
+    return httpx.Client(base_url=f"{server.url}/api/v1", headers={"Authorization": f"Bearer {token}"})
+
+
+@pytest.fixture(scope="module")
+def admin(server) -> Iterator[httpx.Client]:
+    with client_for(server, "root", "root-password") as c:
+        yield c
+
+
+def _account(server, admin: httpx.Client, role: str) -> Iterator[httpx.Client]:
+    name = unique(role)
+    r = admin.post("/users", json={"name": name, "role": role, "password": "secret-pass"})
+    assert r.status_code == 201, r.text
+    with client_for(server, name, "secret-pass") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def therapist(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "therapist")
+
+
+@pytest.fixture(scope="module")
+def viewer(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "viewer")
+
+
+def new_patient(therapist: httpx.Client, **over) -> dict:
+    body = {"code": unique("P-"), "name": "Ana Souza", "date_of_birth": "1961-04-30", "side": "left"} | over
+    r = therapist.post("/patients", json=body)
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def test_healthz_reports_db_and_an_unknown_core(server):
+    r = httpx.get(f"{server.url}/healthz")
+    assert r.status_code == 200
+    assert r.json() == {"status": "ok", "db": "ok", "core": "unknown"}
+
+
+def test_openapi_lists_the_api_under_v1(server):
+    paths = httpx.get(f"{server.url}/openapi.json").json()["paths"]
+    assert {"/api/v1/auth/login", "/api/v1/patients", "/api/v1/patients/{patient_id}", "/api/v1/audit"} <= set(paths)
+    assert "/api/v1/users" in paths and "/healthz" in paths
+
+
+def test_login_ok_and_bad_password(server):
+    ok = login(server, "root", "root-password")
+    assert ok.status_code == 200 and ok.json()["token_type"] == "bearer"
+    assert ok.json()["expires_at"].endswith(("Z", "+00:00"))
+    for name, pw in (("root", "wrong-password"), ("nobody", "root-password")):
+        bad = login(server, name, pw)
+        assert bad.status_code == 401
+        assert bad.json()["detail"].startswith("username or password")
+
+
+def test_no_or_bad_token_is_401(server):
+    r = httpx.get(f"{server.url}/api/v1/patients")
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    assert "not authenticated" in r.json()["detail"]
+    r = httpx.get(f"{server.url}/api/v1/patients", headers={"Authorization": "Bearer not-a-token"})
+    assert r.status_code == 401 and r.json()["detail"].startswith("token:")
+
+
+def test_wrong_role_is_403(viewer, therapist):
+    r = viewer.post("/patients", json={"code": "V1", "name": "x", "date_of_birth": "1970-01-01", "side": "left"})
+    assert r.status_code == 403 and "viewer" in r.json()["detail"]
+    assert viewer.get("/patients").status_code == 200
+    assert therapist.get("/users").status_code == 403
+    assert therapist.get("/audit").status_code == 403
+
+
+def test_admin_creates_and_updates_users(server, admin):
+    name = unique("maria")
+    r = admin.post("/users", json={"name": name, "role": "therapist", "password": "long-enough"})
+    assert r.status_code == 201
+    user = r.json()
+    assert user["role"] == "therapist" and user["active"] and "password_hash" not in user
+    assert admin.get(f"/users/{user['id']}").json()["name"] == name
+    dup = admin.post("/users", json={"name": name, "role": "viewer", "password": "long-enough"})
+    assert dup.status_code == 409 and dup.json() == {"detail": "name: already used by another user"}
+    bad = admin.post("/users", json={"name": unique("x"), "role": "root", "password": "long-enough"})
+    assert bad.status_code == 422 and bad.json()["detail"][0]["msg"].startswith("role:")
+    with client_for(server, name, "long-enough") as c:
+        assert c.get("/auth/me").json()["name"] == name
+        off = admin.patch(f"/users/{user['id']}", json={"active": False})
+        assert off.status_code == 200 and off.json()["active"] is False
+        assert c.get("/auth/me").status_code == 401  # tokens revoked
+    assert login(server, name, "long-enough").status_code == 401
+    assert admin.get("/users/999999").json() == {"detail": "user 999999: not found"}
+
+
+def test_therapist_creates_updates_archives_and_searches(therapist):
+    p = new_patient(therapist, name="Zélia Quintanilha", notes="ACL reconstruction")
+    assert p["archived"] is False and p["side"] == "left"
+    assert therapist.get(f"/patients/{p['id']}").json() == p
+    r = therapist.patch(f"/patients/{p['id']}", json={"side": "both", "notes": "week 2"})
+    assert r.status_code == 200 and r.json()["side"] == "both" and r.json()["name"] == p["name"]
+    found = therapist.get("/patients", params={"q": "quintan"}).json()
+    assert [x["id"] for x in found["data"]] == [p["id"]] and found["count"] == 1
+    by_code = therapist.get("/patients", params={"q": p["code"].lower()}).json()
+    assert p["id"] in [x["id"] for x in by_code["data"]]
+    gone = therapist.delete(f"/patients/{p['id']}")
+    assert gone.status_code == 200 and gone.json()["archived"] is True
+    assert therapist.get("/patients", params={"q": "quintan"}).json()["count"] == 0
+    shown = therapist.get("/patients", params={"q": "quintan", "archived": "true"}).json()
+    assert [x["id"] for x in shown["data"]] == [p["id"]]
+    assert therapist.get(f"/patients/{p['id']}").status_code == 200  # archived, never removed
+    back = therapist.patch(f"/patients/{p['id']}", json={"archived": False})
+    assert back.json()["archived"] is False
+
+
+def test_duplicate_code_is_409_naming_the_field(therapist):
+    p = new_patient(therapist)
+    r = therapist.post(
+        "/patients", json={"code": p["code"], "name": "B", "date_of_birth": "1980-01-01", "side": "right"}
+    )
+    assert r.status_code == 409 and r.json() == {"detail": "code: already used by another patient"}
+    other = new_patient(therapist)
+    r = therapist.patch(f"/patients/{other['id']}", json={"code": p["code"]})
+    assert r.status_code == 409 and r.json() == {"detail": "code: already used by another patient"}
+    assert therapist.get(f"/patients/{other['id']}").json()["code"] == other["code"]  # nothing half-written
+
+
+def test_unknown_id_is_404_naming_the_id(therapist):
+    for r in (
+        therapist.get("/patients/987654"),
+        therapist.patch("/patients/987654", json={"name": "x"}),
+        therapist.delete("/patients/987654"),
+    ):
+        assert r.status_code == 404 and r.json() == {"detail": "patient 987654: not found"}
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "fragment"),
+    [
+        ("date_of_birth", "1961-02-30", "date_of_birth:"),
+        ("date_of_birth", "2999-01-01", "date_of_birth: must be between"),
+        ("side", "middle", "side:"),
+        ("code", "has space", "code:"),
+        ("name", "", "name:"),
+    ],
+)
+def test_invalid_input_is_422_naming_the_field(therapist, field, value, fragment):
+    body = {"code": unique("Q-"), "name": "A", "date_of_birth": "1970-01-01", "side": "left", field: value}
+    r = therapist.post("/patients", json=body)
+    assert r.status_code == 422
+    (err,) = r.json()["detail"]
+    assert err["loc"] == ["body", field] and err["msg"].startswith(fragment)
+    p = new_patient(therapist)
+    r = therapist.patch(f"/patients/{p['id']}", json={field: value})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith(fragment)
+    r = therapist.patch(f"/patients/{p['id']}", json={field: None})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"] == f"{field}: {field} may be omitted but not null"
+
+
+def test_every_write_is_audited_with_who_and_what(admin, therapist):
+    me = therapist.get("/auth/me").json()
+    p = new_patient(therapist)
+    therapist.patch(f"/patients/{p['id']}", json={"name": "Renamed"})
+    therapist.delete(f"/patients/{p['id']}")
+    therapist.delete(f"/patients/{p['id']}")  # already archived: no write, no entry
+    rows = admin.get("/audit", params={"entity": "patient", "entity_id": p["id"]}).json()
+    assert rows["count"] == 3
+    entries = list(reversed(rows["data"]))
+    assert [e["action"] for e in entries] == ["create", "update", "archive"]
+    assert {(e["user_id"], e["actor"]) for e in entries} == {(me["id"], me["name"])}
+    assert entries[0]["before"] is None and entries[0]["after"]["code"] == p["code"]
+    assert entries[1]["before"]["name"] == "Ana Souza" and entries[1]["after"]["name"] == "Renamed"
+    assert entries[2]["before"]["archived_at"] is None and entries[2]["after"]["archived_at"] is not None
+    users = admin.get("/audit", params={"entity": "user"}).json()["data"]
+    created = [e for e in users if e["action"] == "create"]
+    assert any(e["actor"] == "cli" and e["after"] == {"name": "root", "role": "admin", "active": True} for e in created)
+    assert all("password" not in str(e["after"]) for e in users)
+    assert any(e["action"] == "login" and e["user_id"] == me["id"] for e in users)
+
+
+def test_rejected_writes_leave_no_audit_entry(admin, therapist):
+    before = admin.get("/audit").json()["count"]
+    p = new_patient(therapist)
+    therapist.post("/patients", json={"code": p["code"], "name": "B", "date_of_birth": "1980-01-01", "side": "right"})
+    therapist.patch(f"/patients/{p['id']}", json={"side": "middle"})
+    assert admin.get("/audit").json()["count"] == before + 1
