@@ -1,7 +1,7 @@
 """Request dependencies: the session, the settings, the current user and role checks.
 
-Roles: ``admin`` manages accounts and reads the audit trail; ``therapist`` writes patients (and later
-profiles, schedules, sessions); ``viewer`` only reads. Patient reads are open to all three roles.
+Roles: ``admin`` manages accounts and reads the audit trail; ``therapist`` writes patients, profiles and
+schedules (later sessions); ``viewer`` only reads. Patient, profile and schedule reads are open to all three.
 No or a bad token gives 401; a valid token with the wrong role gives 403.
 """
 

@@ -1,4 +1,4 @@
-"""Exception handlers: domain errors to 404/409, and 422 messages that start with the field's name."""
+"""Exception handlers: domain errors to 404/409/413/422, and 422 messages that start with the field's name."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
-from backend.crud.errors import Conflict, NotFound
+from backend.crud.errors import Conflict, Invalid, NotFound, TooLarge
 
 _SOURCES = ("body", "query", "path", "header", "cookie")
 
@@ -37,7 +37,19 @@ async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
     return JSONResponse(status_code=status.HTTP_409_CONFLICT, content={"detail": str(exc)})
 
 
+async def _invalid(_: Request, exc: Invalid) -> JSONResponse:
+    """The same shape as a request validation error: ``[{"loc": [source, field], "msg", "type"}]``."""
+    detail = [{"loc": [exc.source, exc.field], "msg": str(exc), "type": "value_error"}]
+    return JSONResponse(status_code=status.HTTP_422_UNPROCESSABLE_CONTENT, content={"detail": detail})
+
+
+async def _too_large(_: Request, exc: TooLarge) -> JSONResponse:
+    return JSONResponse(status_code=status.HTTP_413_CONTENT_TOO_LARGE, content={"detail": str(exc)})
+
+
 def install(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(NotFound, _not_found)
     app.add_exception_handler(Conflict, _conflict)
+    app.add_exception_handler(Invalid, _invalid)
+    app.add_exception_handler(TooLarge, _too_large)

@@ -2,15 +2,18 @@
 
 from db.base import Base, UTCDateTime, utcnow
 from db.engine import make_engine, make_sessionmaker
-from db.models import ROLES, SIDES, ApiToken, AuditEntry, Patient, User
+from db.models import ROLES, SCHEDULE_STATUSES, SIDES, ApiToken, AuditEntry, Patient, Profile, Schedule, User
 
 __all__ = [
     "ROLES",
+    "SCHEDULE_STATUSES",
     "SIDES",
     "ApiToken",
     "AuditEntry",
     "Base",
     "Patient",
+    "Profile",
+    "Schedule",
     "UTCDateTime",
     "User",
     "make_engine",

@@ -1,4 +1,4 @@
-"""The ORM models: accounts, their bearer tokens, the audit trail and patients.
+"""The ORM models: accounts, their bearer tokens, the audit trail, patients, exercise profiles, schedules.
 
 Roles and sides are plain strings guarded by CHECK constraints (no native enum types, so migrations stay
 identical on SQLite and PostgreSQL). Patients are never deleted: archiving sets ``archived_at``.
@@ -9,7 +9,18 @@ from __future__ import annotations
 from datetime import date, datetime
 from typing import Any
 
-from sqlalchemy import JSON, CheckConstraint, Date, ForeignKey, Integer, String, Text
+from sqlalchemy import (
+    JSON,
+    CheckConstraint,
+    Date,
+    Float,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    UniqueConstraint,
+)
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from db.base import Base, utcnow
@@ -19,6 +30,7 @@ ROLES = ("admin", "therapist", "viewer")
 viewer: read-only."""
 SIDES = ("left", "right", "both")
 """The affected knee."""
+SCHEDULE_STATUSES = ("scheduled", "cancelled")
 
 
 def _in(column: str, values: tuple[str, ...]) -> str:
@@ -86,3 +98,53 @@ class Patient(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
     archived_at: Mapped[datetime | None]
+
+
+class Profile(Base):
+    """An exercise profile, immutable once stored: (``name``, ``version``) is unique and uploading a name
+    again makes the next version. ``position`` (and ``force``, when given) are ``rows`` x 4 little-endian
+    float64, row-major (``numpy.tobytes``); ``feasibility`` is the JSON report computed at upload."""
+
+    __tablename__ = "profiles"
+    __table_args__ = (
+        UniqueConstraint("name", "version", name="uq_profiles_name_version"),
+        CheckConstraint("version >= 1", name="version"),
+        CheckConstraint("rows >= 1", name="rows"),
+        CheckConstraint("dt_s > 0", name="dt_s"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    name: Mapped[str] = mapped_column(String(128), index=True)
+    version: Mapped[int] = mapped_column(Integer)
+    patient_id: Mapped[int | None] = mapped_column(ForeignKey("patients.id", ondelete="RESTRICT"), index=True)
+    rows: Mapped[int] = mapped_column(Integer)
+    dt_s: Mapped[float] = mapped_column(Float)
+    position: Mapped[bytes] = mapped_column(LargeBinary)
+    force: Mapped[bytes | None] = mapped_column(LargeBinary)
+    feasibility: Mapped[dict[str, Any]] = mapped_column(JSON)
+    created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class Schedule(Base):
+    """One profile booked on one robot for one patient over [``start``, ``end``); ``blocked_until`` is
+    ``end`` plus the setup margin, and two live schedules of a robot never overlap on [start, blocked_until).
+    Cancelling sets ``status`` to cancelled (a schedule is never deleted)."""
+
+    __tablename__ = "schedules"
+    __table_args__ = (CheckConstraint(_in("status", SCHEDULE_STATUSES), name="status"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    patient_id: Mapped[int] = mapped_column(ForeignKey("patients.id", ondelete="RESTRICT"), index=True)
+    profile_id: Mapped[int] = mapped_column(ForeignKey("profiles.id", ondelete="RESTRICT"), index=True)
+    robot: Mapped[str] = mapped_column(String(64), index=True)
+    start: Mapped[datetime] = mapped_column(index=True)
+    end: Mapped[datetime]
+    blocked_until: Mapped[datetime]
+    duration_s: Mapped[float] = mapped_column(Float)
+    params: Mapped[dict[str, Any]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16), default="scheduled")
+    created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
+    cancelled_at: Mapped[datetime | None]

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from backend.api.routes import audit, auth, patients, users
+from backend.api.routes import audit, auth, patients, profiles, schedules, users
 
 api_router = APIRouter()
 api_router.include_router(auth.router)
 api_router.include_router(users.router)
 api_router.include_router(patients.router)
+api_router.include_router(profiles.router)
+api_router.include_router(schedules.router)
 api_router.include_router(audit.router)

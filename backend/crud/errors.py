@@ -16,3 +16,21 @@ class Conflict(Exception):
     def __init__(self, field: str, message: str) -> None:
         self.field = field
         super().__init__(f"{field}: {message}")
+
+
+class Invalid(Exception):
+    """A value that cannot be used (HTTP 422, in the shape of FastAPI's validation errors); the message
+    starts with the field's name."""
+
+    def __init__(self, field: str, message: str, source: str = "body") -> None:
+        self.field = field
+        self.source = source
+        super().__init__(message if message.startswith(field) else f"{field}: {message}")
+
+
+class TooLarge(Exception):
+    """An upload above the cap (HTTP 413); the message starts with the field's name."""
+
+    def __init__(self, field: str, limit_bytes: int) -> None:
+        self.field = field
+        super().__init__(f"{field}: larger than {limit_bytes // (1024 * 1024)} MB")

@@ -17,7 +17,7 @@ router = APIRouter(prefix="/audit", tags=["audit"])
 def list_audit(
     session: SessionDep,
     _: AdminUser,
-    entity: Annotated[str | None, Query(description="user or patient")] = None,
+    entity: Annotated[str | None, Query(description="user, patient, profile or schedule")] = None,
     entity_id: Annotated[int | None, Query()] = None,
     skip: Annotated[int, Query(ge=0)] = 0,
     limit: Annotated[int, Query(ge=1, le=1000)] = 100,

@@ -1,0 +1,98 @@
+"""Exercise profiles: therapists upload, any role reads. A profile is immutable: there is no PATCH, PUT or
+DELETE; uploading the same ``name`` again stores the next version."""
+
+from __future__ import annotations
+
+from typing import Annotated, Literal
+
+import anyio
+from fastapi import APIRouter, File, Form, Query, UploadFile, status
+
+from backend.crud import profiles as crud
+from backend.crud.errors import TooLarge
+from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.schemas.profiles import ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
+from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS
+from db.models import Profile
+
+router = APIRouter(prefix="/profiles", tags=["profiles"])
+
+MAX_UPLOAD_BYTES = 8 * 1024 * 1024
+"""Largest accepted table file (each of position and force); above it: 413 naming the field."""
+
+
+async def _read(field: str, upload: UploadFile) -> bytes:
+    raw = await upload.read(MAX_UPLOAD_BYTES + 1)
+    if len(raw) > MAX_UPLOAD_BYTES:
+        raise TooLarge(field, MAX_UPLOAD_BYTES)
+    return raw
+
+
+def public(p: Profile) -> ProfilePublic:
+    return ProfilePublic(
+        id=p.id,
+        name=p.name,
+        version=p.version,
+        patient_id=p.patient_id,
+        rows=p.rows,
+        duration_s=crud.duration_s(p),
+        dt_s=p.dt_s,
+        has_force=p.force is not None,
+        feasibility=p.feasibility,
+        created_by=p.created_by,
+        created_at=p.created_at,
+    )
+
+
+@router.get("")
+def list_profiles(
+    session: SessionDep,
+    _: ReaderUser,
+    name: Annotated[str | None, Query(max_length=128, description="exact name: all its versions")] = None,
+    patient_id: Annotated[int | None, Query()] = None,
+    skip: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+) -> ProfilesPublic:
+    rows, count = crud.list_profiles(session, name, patient_id, skip, limit)
+    return ProfilesPublic(data=[public(p) for p in rows], count=count)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+async def create_profile(
+    session: SessionDep,
+    user: TherapistUser,
+    name: Annotated[str, Form(min_length=1, max_length=128, pattern=r"^\S(.*\S)?$", description="no outer blanks")],
+    position: Annotated[UploadFile, File(description="xm zm theta psi [m m rad rad]: lab text or CSV")],
+    force: Annotated[UploadFile | None, File(description="f_xm f_zm m_theta m_psi [N N N·m N·m]")] = None,
+    dt_s: Annotated[float, Form(gt=0, le=1.0, description="control period [s]")] = 0.01,
+    patient_id: Annotated[int | None, Form()] = None,
+) -> ProfilePublic:
+    """Multipart form. 422 naming the field (and row/column) for a bad table, 413 above 8 MB per file."""
+    position_raw = await _read("position", position)
+    force_raw = await _read("force", force) if force is not None else None
+    p = await anyio.to_thread.run_sync(
+        crud.create_profile, session, user, name, position_raw, force_raw, dt_s, patient_id
+    )
+    return public(p)
+
+
+@router.get("/{profile_id}")
+def get_profile(session: SessionDep, _: ReaderUser, profile_id: int) -> ProfilePublic:
+    return public(crud.get_profile(session, profile_id))
+
+
+@router.get("/{profile_id}/table")
+def get_table(
+    session: SessionDep,
+    _: ReaderUser,
+    profile_id: int,
+    kind: Annotated[Literal["position", "force"], Query()] = "position",
+) -> ProfileTable:
+    p = crud.get_profile(session, profile_id)
+    columns = POSE_COLUMNS if kind == "position" else FORCE_COLUMNS
+    return ProfileTable(kind=kind, columns=list(columns), dt_s=p.dt_s, rows=crud.table(p, kind).tolist())
+
+
+@router.get("/{profile_id}/plot")
+def get_plot(session: SessionDep, _: ReaderUser, profile_id: int) -> ProfilePlot:
+    return ProfilePlot(**crud.plot(crud.get_profile(session, profile_id)))

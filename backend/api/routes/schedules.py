@@ -1,0 +1,58 @@
+"""Schedules: any role reads, therapists book, change and cancel (DELETE cancels; nothing is removed)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, Query, status
+from pydantic import AwareDatetime
+
+from backend.crud import schedules as crud
+from backend.crud.errors import Invalid
+from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.schemas.schedules import ScheduleCreate, SchedulePublic, SchedulesPublic, ScheduleUpdate
+
+router = APIRouter(prefix="/schedules", tags=["schedules"])
+
+
+@router.get("")
+def list_schedules(
+    session: SessionDep,
+    _: ReaderUser,
+    patient_id: Annotated[int | None, Query()] = None,
+    robot: Annotated[str | None, Query(max_length=64)] = None,
+    start_from: Annotated[AwareDatetime | None, Query(alias="from", description="overlapping [from, to)")] = None,
+    start_to: Annotated[AwareDatetime | None, Query(alias="to")] = None,
+    cancelled: Annotated[bool, Query(description="include cancelled schedules")] = False,
+    skip: Annotated[int, Query(ge=0)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+) -> SchedulesPublic:
+    if start_from is not None and start_to is not None and start_to <= start_from:
+        raise Invalid("to", "to: must be after from", source="query")
+    rows, count = crud.list_schedules(session, patient_id, robot, start_from, start_to, cancelled, skip, limit)
+    return SchedulesPublic(data=[SchedulePublic.model_validate(s) for s in rows], count=count)
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def create_schedule(session: SessionDep, user: TherapistUser, body: ScheduleCreate) -> SchedulePublic:
+    """409 naming the conflicting schedule when the robot is booked over [start, end + 5 min); 409 for an
+    archived patient; 422 for an unknown patient or profile, or a profile outside the robot's limits."""
+    return SchedulePublic.model_validate(crud.create_schedule(session, user, body.model_dump()))
+
+
+@router.get("/{schedule_id}")
+def get_schedule(session: SessionDep, _: ReaderUser, schedule_id: int) -> SchedulePublic:
+    return SchedulePublic.model_validate(crud.get_schedule(session, schedule_id))
+
+
+@router.patch("/{schedule_id}")
+def update_schedule(session: SessionDep, user: TherapistUser, schedule_id: int, body: ScheduleUpdate) -> SchedulePublic:
+    """``robot``, ``start`` and/or ``params``; 409 once cancelled or started."""
+    changes = body.model_dump(exclude_unset=True)
+    return SchedulePublic.model_validate(crud.update_schedule(session, user, schedule_id, changes))
+
+
+@router.delete("/{schedule_id}")
+def cancel_schedule(session: SessionDep, user: TherapistUser, schedule_id: int) -> SchedulePublic:
+    """Cancels the schedule and returns it."""
+    return SchedulePublic.model_validate(crud.cancel_schedule(session, user, schedule_id))

@@ -1,0 +1,135 @@
+"""Exercise profiles: parsed, checked and stored in one transaction, immutable afterwards.
+
+Uploading a name again stores version N+1; nothing updates or deletes a profile's tables.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from backend import feasibility as feas
+from backend.crud import audit
+from backend.crud.errors import Conflict, Invalid, NotFound
+from db.models import Patient, Profile, User
+
+VERSION_RETRIES = 3
+
+
+def get_profile(session: Session, profile_id: int) -> Profile:
+    profile = session.get(Profile, profile_id)
+    if profile is None:
+        raise NotFound("profile", profile_id)
+    return profile
+
+
+def list_profiles(
+    session: Session, name: str | None, patient_id: int | None, skip: int, limit: int
+) -> tuple[list[Profile], int]:
+    """Ordered by name, then version."""
+    q = select(Profile)
+    if name is not None:
+        q = q.where(Profile.name == name)
+    if patient_id is not None:
+        q = q.where(Profile.patient_id == patient_id)
+    count = session.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = session.scalars(q.order_by(Profile.name, Profile.version).offset(skip).limit(limit)).all()
+    return list(rows), count
+
+
+def snapshot(p: Profile) -> dict[str, Any]:
+    return {
+        "name": p.name,
+        "version": p.version,
+        "patient_id": p.patient_id,
+        "rows": p.rows,
+        "dt_s": p.dt_s,
+        "has_force": p.force is not None,
+        "ok": p.feasibility["ok"],
+    }
+
+
+def duration_s(p: Profile) -> float:
+    """(rows - 1) * dt_s: the first row at t = 0, the last at t = (N - 1) dt."""
+    return (p.rows - 1) * p.dt_s
+
+
+def tables(
+    position_raw: bytes, force_raw: bytes | None, dt_s: float
+) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]:
+    """Parse and check both uploads (raises Invalid naming the field); returns the arrays and the report."""
+    y = feas.parse("position", position_raw, dt_s)
+    feas.check_assemblable("position", y)
+    f = None
+    if force_raw is not None:
+        f = feas.parse("force", force_raw, dt_s, force=True)
+        if len(f) != len(y):
+            raise Invalid("force", f"force has {len(f)} rows, position has {len(y)}: they must match")
+    return y, f, feas.feasibility(y, dt_s)
+
+
+def create_profile(
+    session: Session,
+    actor: User,
+    name: str,
+    position_raw: bytes,
+    force_raw: bytes | None,
+    dt_s: float,
+    patient_id: int | None,
+) -> Profile:
+    """Validate everything first, then insert the profile and its audit row in one commit."""
+    if patient_id is not None and session.get(Patient, patient_id) is None:
+        raise Invalid("patient_id", f"patient_id: no patient {patient_id}")
+    y, f, report = tables(position_raw, force_raw, dt_s)
+    for _ in range(VERSION_RETRIES):
+        latest = session.scalar(select(func.max(Profile.version)).where(Profile.name == name)) or 0
+        profile = Profile(
+            name=name,
+            version=latest + 1,
+            patient_id=patient_id,
+            rows=len(y),
+            dt_s=dt_s,
+            position=feas.to_bytes(y),
+            force=feas.to_bytes(f) if f is not None else None,
+            feasibility=report,
+            created_by=actor.id,
+        )
+        session.add(profile)
+        try:
+            session.flush()
+            audit.record(session, actor, "create", "profile", profile.id, None, snapshot(profile))
+            session.commit()
+            return profile
+        except IntegrityError:  # a concurrent upload took this version: try the next
+            session.rollback()
+    raise Conflict("name", "too many concurrent uploads of this name, try again")
+
+
+def table(profile: Profile, kind: str) -> np.ndarray:
+    if kind == "force":
+        if profile.force is None:
+            raise NotFound("force table of profile", profile.id)
+        return feas.from_bytes(profile.force, profile.rows)
+    return feas.from_bytes(profile.position, profile.rows)
+
+
+def plot(profile: Profile) -> dict[str, Any]:
+    """JSON series for the web page: time, the four DOF, force (if any), Omega_min and the singular ranges."""
+    y = table(profile, "position")
+    om, det = feas.indices(y)
+    out: dict[str, Any] = {
+        "t": (np.arange(profile.rows) * profile.dt_s).tolist(),
+        **{c: y[:, i].tolist() for i, c in enumerate(feas.POSE_COLUMNS)},
+        "force": None,
+        "omega_min_deg": om.tolist(),
+        "det_jd": det.tolist(),
+        "singular_rows": profile.feasibility["singular_rows"],
+    }
+    if profile.force is not None:
+        f = table(profile, "force")
+        out["force"] = {c: f[:, i].tolist() for i, c in enumerate(feas.FORCE_COLUMNS)}
+    return out

@@ -1,0 +1,149 @@
+"""Schedules: booked, changed and cancelled (never deleted); two live schedules of one robot never overlap
+on [start, end + SETUP_MARGIN)."""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta
+from typing import Any
+
+from sqlalchemy import func, select, text
+from sqlalchemy.orm import Session
+
+from backend.crud import audit
+from backend.crud.errors import Conflict, Invalid, NotFound
+from backend.crud.profiles import duration_s
+from db.base import utcnow
+from db.models import Patient, Profile, Schedule, User
+
+SETUP_MARGIN = timedelta(minutes=5)
+FIELDS = ("patient_id", "profile_id", "robot", "start", "end", "duration_s", "params", "status", "cancelled_at")
+
+
+def get_schedule(session: Session, schedule_id: int) -> Schedule:
+    s = session.get(Schedule, schedule_id)
+    if s is None:
+        raise NotFound("schedule", schedule_id)
+    return s
+
+
+def list_schedules(
+    session: Session,
+    patient_id: int | None,
+    robot: str | None,
+    start_from: datetime | None,
+    start_to: datetime | None,
+    cancelled: bool,
+    skip: int,
+    limit: int,
+) -> tuple[list[Schedule], int]:
+    """Ordered by start; ``from``/``to`` keep the schedules overlapping [from, to)."""
+    q = select(Schedule)
+    if patient_id is not None:
+        q = q.where(Schedule.patient_id == patient_id)
+    if robot is not None:
+        q = q.where(Schedule.robot == robot)
+    if start_from is not None:
+        q = q.where(Schedule.end > start_from)
+    if start_to is not None:
+        q = q.where(Schedule.start < start_to)
+    if not cancelled:
+        q = q.where(Schedule.status == "scheduled")
+    count = session.scalar(select(func.count()).select_from(q.subquery())) or 0
+    rows = session.scalars(q.order_by(Schedule.start, Schedule.id).offset(skip).limit(limit)).all()
+    return list(rows), count
+
+
+def _profile_for(session: Session, patient_id: int, profile_id: int) -> Profile:
+    patient = session.get(Patient, patient_id)
+    if patient is None:
+        raise Invalid("patient_id", f"no patient {patient_id}")
+    if patient.archived_at is not None:
+        raise Conflict("patient_id", f"patient {patient_id} is archived (restore it first)")
+    profile = session.get(Profile, profile_id)
+    if profile is None:
+        raise Invalid("profile_id", f"no profile {profile_id}")
+    if profile.patient_id is not None and profile.patient_id != patient_id:
+        raise Invalid("profile_id", f"profile {profile_id} belongs to patient {profile.patient_id}")
+    if not profile.feasibility["within_limits"]:
+        raise Invalid(
+            "profile_id", f"profile {profile_id} leaves the robot's limits: {profile.feasibility['problems'][0]}"
+        )
+    return profile
+
+
+def _place(session: Session, s: Schedule, profile: Profile) -> None:
+    """Set end/blocked_until from the profile and speed_scale, then refuse (409) an overlap on the robot."""
+    s.duration_s = duration_s(profile) / float(s.params["speed_scale"])
+    s.end = s.start + timedelta(seconds=s.duration_s)
+    s.blocked_until = s.end + SETUP_MARGIN
+    if session.get_bind().dialect.name == "postgresql":  # serialise bookings of one robot
+        session.execute(text("SELECT pg_advisory_xact_lock(hashtext(:robot))"), {"robot": s.robot})
+    q = select(Schedule).where(
+        Schedule.robot == s.robot,
+        Schedule.status == "scheduled",
+        Schedule.start < s.blocked_until,
+        Schedule.blocked_until > s.start,
+    )
+    if s.id is not None:
+        q = q.where(Schedule.id != s.id)
+    with session.no_autoflush:
+        other = session.scalars(q.order_by(Schedule.start).limit(1)).first()
+    if other is not None:
+        raise Conflict(
+            "start",
+            f"robot {s.robot!r} is booked by schedule {other.id} from {other.start.isoformat()} "
+            f"to {other.end.isoformat()} (+{SETUP_MARGIN.seconds // 60} min setup)",
+        )
+
+
+def create_schedule(session: Session, actor: User, data: dict[str, Any]) -> Schedule:
+    profile = _profile_for(session, data["patient_id"], data["profile_id"])
+    s = Schedule(**data, status="scheduled", created_by=actor.id)
+    try:
+        _place(session, s, profile)
+        session.add(s)
+        session.flush()
+        audit.record(session, actor, "create", "schedule", s.id, None, audit.snapshot(s, FIELDS))
+        session.commit()
+    except Exception:
+        session.rollback()
+        raise
+    return s
+
+
+def _live(s: Schedule) -> None:
+    if s.status != "scheduled":
+        raise Conflict("status", f"schedule {s.id} is cancelled")
+    if s.start <= utcnow():
+        raise Conflict("start", f"schedule {s.id} has already started")
+
+
+def update_schedule(session: Session, actor: User, schedule_id: int, changes: dict[str, Any]) -> Schedule:
+    s = get_schedule(session, schedule_id)
+    _live(s)
+    before = audit.snapshot(s, FIELDS)
+    try:
+        profile = _profile_for(session, s.patient_id, s.profile_id)
+        for k, v in changes.items():
+            setattr(s, k, v)
+        _place(session, s, profile)
+        s.updated_at = utcnow()
+        audit.record(session, actor, "update", "schedule", s.id, before, audit.snapshot(s, FIELDS))
+        session.commit()
+    except Exception:
+        session.rollback()
+        raise
+    return s
+
+
+def cancel_schedule(session: Session, actor: User, schedule_id: int) -> Schedule:
+    """Cancel (idempotent: cancelling a cancelled schedule changes and records nothing)."""
+    s = get_schedule(session, schedule_id)
+    if s.status == "cancelled":
+        return s
+    before = audit.snapshot(s, FIELDS)
+    s.status = "cancelled"
+    s.cancelled_at = s.updated_at = utcnow()
+    audit.record(session, actor, "cancel", "schedule", s.id, before, audit.snapshot(s, FIELDS))
+    session.commit()
+    return s

@@ -1,0 +1,122 @@
+"""Parsing and feasibility of uploaded exercise tables (pure: numpy and controlcore, no database).
+
+``ok`` = within the actuator ranges and joint limits on every row AND no singular row; a singular row is one
+where Omega_min < 2 deg or |det J_D| < 0.015 (the thresholds of ``SINGULAR_OMEGA_DEG``/``SINGULAR_DET``).
+Poses the robot cannot be assembled in, angles that look like degrees and malformed tables are refused
+(:class:`Invalid`); out-of-limit and singular tables are stored with ``ok`` false and the reasons in
+``problems``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from backend.crud.errors import Invalid
+from controlcore.kinematics import check_pose, det_jd, inverse_kinematics, limit_violations, omega_angles, omega_min
+from controlcore.kinematics import within_limits as kin_within_limits
+from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS, TableError, parse_table
+
+Array = NDArray[np.float64]
+
+SINGULAR_OMEGA_DEG = 2.0
+SINGULAR_DET = 0.015
+
+
+def decode(field: str, raw: bytes) -> str:
+    if not raw.strip():
+        raise Invalid(field, f"{field} is empty")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        raise Invalid(field, f"{field} is not UTF-8 text") from None
+
+
+def parse(field: str, raw: bytes, dt_s: float, force: bool = False) -> Array:
+    """The (N, 4) table of the upload ``field`` (lab text format or CSV with a header)."""
+    try:
+        return parse_table(decode(field, raw), FORCE_COLUMNS if force else POSE_COLUMNS, field, dt_s)
+    except TableError as exc:
+        raise Invalid(field, str(exc)) from None
+
+
+def check_assemblable(field: str, y: Array) -> None:
+    """Refuse angles in degrees and poses without inverse kinematics, naming the first bad row (1-based).
+
+    Vectorised screen, then ``check_pose`` on the first failing row for its message (same rule as
+    ``controlcore.tracking.validate_profile``, without a Python loop over 8000 rows)."""
+    for col, name in ((3, "psi"), (2, "theta")):
+        big = np.flatnonzero(np.abs(y[:, col]) > math.pi)
+        if big.size:
+            r = int(big[0])
+            raise Invalid(
+                field,
+                f"{field} column {name} looks like degrees (row {r + 1}: |{name}| = {abs(y[r, col]):.4g} > pi); "
+                "angles must be in radians",
+            )
+    bad = (y[:, 1] <= 0.0) | (np.abs(y[:, 2]) >= math.pi / 2) | (np.abs(y[:, 3]) >= math.pi / 2)
+    if not bad.any():
+        bad = inverse_kinematics(y).min(axis=1) < 1e-6
+    if bad.any():
+        r = int(np.flatnonzero(bad)[0])
+        try:
+            check_pose(y[r])
+        except ValueError as exc:
+            raise Invalid(field, f"{field} row {r + 1}: {exc}") from None
+
+
+def _ranges(mask: NDArray[np.bool_]) -> list[list[int]]:
+    """1-based inclusive [first, last] row ranges where ``mask`` is true."""
+    if not mask.any():
+        return []
+    m = np.concatenate(([False], mask, [False])).astype(np.int8)
+    d = np.diff(m)
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    return [[int(s) + 1, int(e)] for s, e in zip(starts, ends, strict=True)]
+
+
+def indices(y: Array) -> tuple[Array, Array]:
+    """Omega_min [deg] and det J_D per row."""
+    om, _ = omega_min(omega_angles(y))
+    return om, det_jd(y)
+
+
+def feasibility(y: Array, dt_s: float) -> dict[str, Any]:
+    """The report stored with a profile (see the module docstring for ``ok``)."""
+    ok_rows = kin_within_limits(y)
+    om, det = indices(y)
+    singular = (om < SINGULAR_OMEGA_DEG) | (np.abs(det) < SINGULAR_DET)
+    ranges = _ranges(singular)
+    speed = np.abs(np.diff(y, axis=0)).max(axis=0) / dt_s if len(y) > 1 else np.zeros(4)
+    problems: list[str] = []
+    if not ok_rows.all():
+        out = np.flatnonzero(~ok_rows)
+        first = int(out[0])
+        problems.append(
+            f"{out.size} row(s) outside the limits, first row {first + 1}: {'; '.join(limit_violations(y[first]))}"
+        )
+    if ranges:
+        problems.append(
+            f"{int(singular.sum())} row(s) near a singularity (Omega_min < {SINGULAR_OMEGA_DEG:g} deg or "
+            f"|det J_D| < {SINGULAR_DET:g}) in {len(ranges)} stretch(es), first rows {ranges[0][0]}-{ranges[0][1]}"
+        )
+    return {
+        "ok": bool(ok_rows.all()) and not ranges,
+        "within_limits": bool(ok_rows.all()),
+        "omega_min_deg": float(om.min()),
+        "det_jd_min": float(np.abs(det).min()),
+        "singular_rows": ranges,
+        "max_speed": [float(v) for v in speed],
+        "problems": problems,
+    }
+
+
+def to_bytes(a: Array) -> bytes:
+    return np.ascontiguousarray(a, dtype="<f8").tobytes()
+
+
+def from_bytes(b: bytes, rows: int) -> Array:
+    return np.frombuffer(b, dtype="<f8").reshape(rows, 4)

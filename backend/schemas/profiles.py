@@ -1,0 +1,59 @@
+"""Exercise profiles: the upload's report and read views (profiles are immutable: no update schema)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class Feasibility(BaseModel):
+    ok: bool = Field(description="within_limits and no singular rows")
+    within_limits: bool = Field(description="every row inside the actuator ranges and joint limits")
+    omega_min_deg: float = Field(description="smallest Omega_min over the table [deg]")
+    det_jd_min: float = Field(description="smallest |det J_D| over the table")
+    singular_rows: list[list[int]] = Field(
+        description="1-based [first, last] rows with Omega_min < 2 deg or |det J_D| < 0.015"
+    )
+    max_speed: list[float] = Field(description="largest |finite difference| / dt per DOF [m/s, m/s, rad/s, rad/s]")
+    problems: list[str]
+
+
+class ProfilePublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+    id: int
+    name: str
+    version: int
+    patient_id: int | None
+    rows: int
+    duration_s: float = Field(description="(rows - 1) * dt_s")
+    dt_s: float
+    has_force: bool
+    feasibility: Feasibility
+    created_by: int | None
+    created_at: datetime
+
+
+class ProfilesPublic(BaseModel):
+    data: list[ProfilePublic]
+    count: int
+
+
+class ProfileTable(BaseModel):
+    kind: str
+    columns: list[str]
+    dt_s: float
+    rows: list[list[float]]
+
+
+class ProfilePlot(BaseModel):
+    t: list[float]
+    xm: list[float]
+    zm: list[float]
+    theta: list[float]
+    psi: list[float]
+    force: dict[str, list[float]] | None
+    omega_min_deg: list[float]
+    det_jd: list[float]
+    singular_rows: list[list[int]]

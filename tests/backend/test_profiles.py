@@ -1,0 +1,208 @@
+"""Exercise profiles over real HTTP (uvicorn on 127.0.0.1), on SQLite and PostgreSQL: the lab's tables, CSV,
+every refused input (with nothing written), versioning, immutability, tables and plot series."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import httpx
+import pytest
+
+from tests.backend.test_api import _account, client_for, new_patient, unique
+
+T2 = "ref_cart_TE0_CF1_VFS1.txt"
+T2_FORCE = "ref_Fent_TE0_CF1_VFS1.txt"
+T1 = "ref_cart_TRR15_CF1_VS1.txt"
+POSE = "0.048800 0.729100 0.072600 -0.024000\n"
+
+
+@pytest.fixture(scope="module")
+def admin(server) -> Iterator[httpx.Client]:
+    with client_for(server, "root", "root-password") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def therapist(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "therapist")
+
+
+@pytest.fixture(scope="module")
+def viewer(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "viewer")
+
+
+def upload(
+    client: httpx.Client, position: bytes | str | None, force: bytes | str | None = None, **form
+) -> httpx.Response:
+    files = {}
+    if position is not None:
+        files["position"] = ("position.txt", position.encode() if isinstance(position, str) else position)
+    if force is not None:
+        files["force"] = ("force.txt", force.encode() if isinstance(force, str) else force)
+    data = {"name": unique("ex-")} | {k: str(v) for k, v in form.items()}
+    return client.post("/profiles", data=data, files=files, timeout=30.0)
+
+
+def counts(admin: httpx.Client) -> tuple[int, int]:
+    profiles = admin.get("/profiles", params={"limit": 1}).json()["count"]
+    audits = admin.get("/audit", params={"entity": "profile", "limit": 1}).json()["count"]
+    return profiles, audits
+
+
+def test_lab_t2_upload_reports_feasibility(therapist, lab_dir):
+    r = upload(therapist, (lab_dir / T2).read_bytes(), name=unique("T2-"))
+    assert r.status_code == 201, r.text
+    p = r.json()
+    assert (p["rows"], p["dt_s"], p["version"], p["has_force"]) == (8001, 0.01, 1, False)
+    assert p["duration_s"] == pytest.approx(80.0)
+    f = p["feasibility"]
+    assert set(f) == {"ok", "within_limits", "omega_min_deg", "det_jd_min", "singular_rows", "max_speed", "problems"}
+    assert f["ok"] is True and f["within_limits"] is True and f["singular_rows"] == [] and f["problems"] == []
+    assert f["omega_min_deg"] > 2.0 and f["det_jd_min"] > 0.015
+    assert f["max_speed"] == [0.0, 0.0, 0.0, 0.0]  # a static pose
+
+
+def test_lab_t2_with_its_force_table(therapist, viewer, lab_dir):
+    r = upload(therapist, (lab_dir / T2).read_bytes(), (lab_dir / T2_FORCE).read_bytes())
+    assert r.status_code == 201, r.text
+    pid = r.json()["id"]
+    assert r.json()["has_force"] is True
+    t = viewer.get(f"/profiles/{pid}/table", params={"kind": "force"}).json()
+    assert t["columns"] == ["f_xm", "f_zm", "m_theta", "m_psi"] and len(t["rows"]) == 8001
+    pos = viewer.get(f"/profiles/{pid}/table").json()
+    assert pos["kind"] == "position" and pos["rows"][0] == [0.0488, 0.7291, 0.0726, -0.024]
+    plot = viewer.get(f"/profiles/{pid}/plot").json()
+    assert len(plot["t"]) == len(plot["psi"]) == len(plot["omega_min_deg"]) == 8001
+    assert plot["t"][-1] == pytest.approx(80.0) and set(plot["force"]) == {"f_xm", "f_zm", "m_theta", "m_psi"}
+
+
+def test_lab_t1_has_a_singular_stretch_so_ok_is_false(therapist, viewer, lab_dir):
+    r = upload(therapist, (lab_dir / T1).read_bytes())
+    assert r.status_code == 201, r.text
+    f = r.json()["feasibility"]
+    assert f["within_limits"] is True and f["ok"] is False
+    assert f["singular_rows"] == [[1441, 3615]] and f["omega_min_deg"] < 2.0
+    assert "near a singularity" in f["problems"][0] and "1441-3615" in f["problems"][0]
+    assert all(0 < v < 0.05 for v in f["max_speed"])
+    plot = viewer.get(f"/profiles/{r.json()['id']}/plot").json()
+    assert plot["singular_rows"] == [[1441, 3615]] and plot["force"] is None
+    assert min(plot["omega_min_deg"][1440:3615]) < 2.0
+
+
+def test_outside_the_limits_is_stored_with_ok_false(therapist):
+    r = upload(therapist, "0.0388 0.4 0.11 0.06\n" * 3)
+    assert r.status_code == 201, r.text
+    f = r.json()["feasibility"]
+    assert f["ok"] is False and f["within_limits"] is False
+    assert f["problems"][0].startswith("3 row(s) outside the limits, first row 1: q13")
+
+
+def test_csv_with_a_header_and_time_column(therapist):
+    csv = "t,xm,zm,theta,psi\n" + "".join(
+        f"{k * 0.02:.2f},0.0488,0.7291,0.0726,{-0.024 + k * 1e-4}\n" for k in range(5)
+    )
+    r = upload(therapist, csv, dt_s=0.02)
+    assert r.status_code == 201, r.text
+    assert r.json()["rows"] == 5 and r.json()["duration_s"] == pytest.approx(0.08)
+    assert r.json()["feasibility"]["max_speed"][3] == pytest.approx(0.005)
+
+
+def test_same_name_makes_the_next_version_and_list_filters_by_name(therapist, viewer):
+    name = unique("same-")
+    versions = [upload(therapist, POSE * 2, name=name).json()["version"] for _ in range(3)]
+    assert versions == [1, 2, 3]
+    listed = viewer.get("/profiles", params={"name": name}).json()
+    assert listed["count"] == 3 and [p["version"] for p in listed["data"]] == [1, 2, 3]
+
+
+def test_profiles_are_immutable(therapist, admin):
+    pid = upload(therapist, POSE).json()["id"]
+    for method in ("PATCH", "PUT", "DELETE"):
+        assert therapist.request(method, f"/profiles/{pid}", json={"rows": 1}).status_code == 405
+
+
+def _bad_inputs(lab_dir) -> list[tuple[dict, int, str, str]]:
+    """(upload kwargs, status, field, start of the message)."""
+    t2 = (lab_dir / T2).read_text()
+    return [
+        ({"position": "0.0488 0.7291 0.0726\n"}, 422, "position", "position row 1 has 3 columns, expected 4"),
+        ({"position": POSE + "1 2 3 4 5\n"}, 422, "position", "position row 2 has 5 columns"),
+        ({"position": "xm,zm,theta\n0.04,0.72,0.07\n"}, 422, "position", "position has no column 'psi'"),
+        ({"position": POSE + "0.0488 abc 0.07 0.0\n"}, 422, "position", "position row 2 column zm is not a number"),
+        ({"position": POSE + "0.0488 0.72 nan 0.0\n"}, 422, "position", "position row 2 column theta is not finite"),
+        ({"position": "0.0488 0.72 0.07 inf\n"}, 422, "position", "position row 1 column psi is not finite"),
+        ({"position": ""}, 422, "position", "position is empty"),
+        ({"position": "\n\n  \n"}, 422, "position", "position is empty"),
+        ({"position": b"\xff\xfe\x00garbage\x80"}, 422, "position", "position is not UTF-8 text"),
+        ({"position": b"\x00" * (10 * 1024 * 1024)}, 413, "position", "position: larger than 8 MB"),
+        ({"position": POSE, "force": b"x" * (9 * 1024 * 1024)}, 413, "force", "force: larger than 8 MB"),
+        (
+            {"position": "t,xm,zm,theta,psi\n0,0.0488,0.7291,0.0726,0\n0.02,0.0488,0.7291,0.0726,0\n"},
+            422,
+            "position",
+            "position row 3 column time steps by 0.02 s where the period is 0.01 s",
+        ),
+        ({"position": "0.0488 0.7291 0.0726 4.2\n"}, 422, "position", "position column psi looks like degrees"),
+        ({"position": POSE + "0.0488 0.7291 12.0 0.0\n"}, 422, "position", "position column theta looks like degrees"),
+        ({"position": POSE + "0.0488 -0.2 0.07 0.0\n"}, 422, "position", "position row 2: pose has no inverse kin"),
+        (
+            {"position": "0.0488 0.7 1.6 0.0\n"},
+            422,
+            "position",
+            "position row 1: pose has no inverse kinematics: |theta|",
+        ),
+        ({"position": POSE * 3, "force": "0 0 0 0\n" * 2}, 422, "force", "force has 2 rows, position has 3"),
+        ({"position": POSE, "force": "0 0 0\n"}, 422, "force", "force row 1 has 3 columns"),
+        ({"position": POSE, "force": "0 0 x 0\n"}, 422, "force", "force row 1 column m_theta is not a number"),
+        ({"position": POSE, "force": ""}, 422, "force", "force is empty"),
+        ({"position": None}, 422, "position", "position: Field required"),
+        ({"position": POSE, "dt_s": 0}, 422, "dt_s", "dt_s: Input should be greater than 0"),
+        ({"position": POSE, "dt_s": "abc"}, 422, "dt_s", "dt_s: Input should be a valid number"),
+        ({"position": POSE, "name": ""}, 422, "name", "name: Field required"),
+        ({"position": POSE, "name": " x"}, 422, "name", "name: String should match pattern"),
+        ({"position": POSE, "patient_id": 424242}, 422, "patient_id", "patient_id: no patient 424242"),
+        ({"position": t2 + "0.0488 0.7291 0.0726\n"}, 422, "position", "position row 8002 has 3 columns"),
+    ]
+
+
+def test_every_bad_input_is_refused_naming_the_field_and_nothing_is_written(therapist, admin, lab_dir):
+    before = counts(admin)
+    for kwargs, code, field, msg in _bad_inputs(lab_dir):
+        kwargs = dict(kwargs)
+        r = upload(therapist, kwargs.pop("position"), kwargs.pop("force", None), **kwargs)
+        assert r.status_code == code, (kwargs, r.text)
+        detail = r.json()["detail"]
+        if code == 413:
+            assert detail.startswith(msg), detail
+        else:
+            assert detail[0]["msg"].startswith(msg), (msg, detail)
+            assert detail[0]["loc"][-1] == field
+    assert counts(admin) == before
+
+
+def test_profile_for_a_patient_and_filter(therapist, viewer):
+    patient = new_patient(therapist)
+    r = upload(therapist, POSE, patient_id=patient["id"])
+    assert r.status_code == 201 and r.json()["patient_id"] == patient["id"]
+    listed = viewer.get("/profiles", params={"patient_id": patient["id"]}).json()
+    assert [p["id"] for p in listed["data"]] == [r.json()["id"]]
+
+
+def test_upload_is_audited(therapist, admin):
+    pid = upload(therapist, POSE * 2, name=unique("aud-")).json()["id"]
+    entries = admin.get("/audit", params={"entity": "profile", "entity_id": pid}).json()["data"]
+    assert len(entries) == 1 and entries[0]["action"] == "create"
+    assert entries[0]["after"]["rows"] == 2 and entries[0]["after"]["version"] == 1
+
+
+def test_roles_and_not_found(server, therapist, viewer):
+    assert upload(viewer, POSE).status_code == 403
+    assert httpx.post(f"{server.url}/api/v1/profiles", data={"name": "x"}).status_code == 401
+    assert viewer.get("/profiles/999999").json()["detail"] == "profile 999999: not found"
+    pid = upload(therapist, POSE).json()["id"]
+    assert viewer.get(f"/profiles/{pid}").json()["feasibility"]["ok"] is True
+    r = viewer.get(f"/profiles/{pid}/table", params={"kind": "force"})
+    assert r.status_code == 404 and r.json()["detail"] == f"force table of profile {pid}: not found"
+    r = viewer.get(f"/profiles/{pid}/table", params={"kind": "speed"})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("kind:")

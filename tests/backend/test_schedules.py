@@ -1,0 +1,226 @@
+"""Schedules over real HTTP (uvicorn on 127.0.0.1), on SQLite and PostgreSQL: booking, validation, robot
+conflicts with the 5 min setup margin, archived patients, filters, PATCH, cancel and the audit trail."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta, timezone
+
+import httpx
+import pytest
+
+from tests.backend.test_api import _account, client_for, new_patient, unique
+
+POSE = "0.048800 0.729100 0.072600 -0.024000\n"
+PARAMS = {"gain_adm": [0.01, 0.01, 0.02, 0.02], "speed_scale": 1.0}
+_day = iter(range(10, 10_000))
+
+
+@pytest.fixture(scope="module")
+def admin(server) -> Iterator[httpx.Client]:
+    with client_for(server, "root", "root-password") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def therapist(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "therapist")
+
+
+@pytest.fixture(scope="module")
+def viewer(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "viewer")
+
+
+@pytest.fixture(scope="module")
+def profile(therapist) -> dict:
+    """1001 rows at 0.01 s: 10 s long."""
+    r = therapist.post("/profiles", data={"name": unique("sched-")}, files={"position": ("p.txt", POSE * 1001)})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def future(minutes: float = 0.0) -> datetime:
+    """A fresh day far ahead (no clash between tests), plus ``minutes``."""
+    base = datetime(2030, 1, 1, 9, 0, tzinfo=UTC) + timedelta(days=next(_day))
+    return base + timedelta(minutes=minutes)
+
+
+def book(therapist, patient, profile, when: datetime, robot: str = "genu-1", **over) -> httpx.Response:
+    body = {
+        "patient_id": patient["id"],
+        "profile_id": profile["id"],
+        "robot": robot,
+        "start": when.isoformat(),
+        "params": PARAMS,
+    } | over
+    return therapist.post("/schedules", json=body)
+
+
+def test_book_a_schedule(therapist, viewer, profile):
+    patient = new_patient(therapist)
+    start = future().astimezone(timezone(timedelta(hours=2)))
+    r = book(therapist, patient, profile, start, params={"gain_adm": [0.1] * 4, "speed_scale": 0.5})
+    assert r.status_code == 201, r.text
+    s = r.json()
+    assert s["status"] == "scheduled" and s["robot"] == "genu-1" and s["cancelled_at"] is None
+    assert s["duration_s"] == pytest.approx(20.0)  # 10 s at half speed
+    assert datetime.fromisoformat(s["start"]) == start and s["start"].endswith(("Z", "+00:00"))
+    assert datetime.fromisoformat(s["end"]) - start == timedelta(seconds=20)
+    assert viewer.get(f"/schedules/{s['id']}").json() == s
+
+
+def test_overlap_on_the_same_robot_is_refused_naming_the_schedule(therapist, profile):
+    patient = new_patient(therapist)
+    t0 = future()
+    first = book(therapist, patient, profile, t0).json()
+    # the first runs [t0, t0 + 10 s) and blocks the robot until t0 + 10 s + 5 min
+    for start in (t0, t0 + timedelta(minutes=5), t0 - timedelta(seconds=5), t0 + timedelta(minutes=5, seconds=9)):
+        r = book(therapist, patient, profile, start)
+        assert r.status_code == 409, (start, r.text)
+        assert r.json()["detail"].startswith(f"start: robot 'genu-1' is booked by schedule {first['id']} from ")
+    # before: its own end + margin must stay clear of t0 (the intervals are half-open)
+    r = book(therapist, patient, profile, t0 - timedelta(minutes=5, seconds=5))
+    assert r.status_code == 409 and f"schedule {first['id']}" in r.json()["detail"]
+    ok_before = book(therapist, patient, profile, t0 - timedelta(minutes=5, seconds=10))
+    assert ok_before.status_code == 201, ok_before.text
+    ok_after = book(therapist, patient, profile, t0 + timedelta(minutes=5, seconds=10))
+    assert ok_after.status_code == 201, ok_after.text
+    assert book(therapist, patient, profile, t0, robot="genu-2").status_code == 201  # another robot
+
+
+def test_a_cancelled_schedule_frees_the_robot(therapist, profile, admin):
+    patient = new_patient(therapist)
+    t0 = future()
+    first = book(therapist, patient, profile, t0).json()
+    r = therapist.delete(f"/schedules/{first['id']}")
+    assert r.status_code == 200 and r.json()["status"] == "cancelled" and r.json()["cancelled_at"]
+    assert therapist.delete(f"/schedules/{first['id']}").status_code == 200  # idempotent
+    assert book(therapist, patient, profile, t0).status_code == 201
+    actions = [
+        e["action"] for e in admin.get("/audit", params={"entity": "schedule", "entity_id": first["id"]}).json()["data"]
+    ]
+    assert actions == ["cancel", "create"]
+    r = therapist.patch(f"/schedules/{first['id']}", json={"robot": "genu-3"})
+    assert r.status_code == 409 and r.json()["detail"] == f"status: schedule {first['id']} is cancelled"
+
+
+def test_patch_moves_and_rechecks(therapist, admin, profile):
+    patient = new_patient(therapist)
+    t0 = future()
+    a = book(therapist, patient, profile, t0).json()
+    b = book(therapist, patient, profile, t0 + timedelta(hours=1)).json()
+    r = therapist.patch(f"/schedules/{b['id']}", json={"start": (t0 + timedelta(minutes=1)).isoformat()})
+    assert r.status_code == 409 and f"schedule {a['id']}" in r.json()["detail"]
+    assert therapist.get(f"/schedules/{b['id']}").json()["start"] == b["start"]  # unchanged
+    r = therapist.patch(f"/schedules/{b['id']}", json={"params": {"gain_adm": [0.05] * 4, "speed_scale": 0.8}})
+    assert r.status_code == 200, r.text
+    assert r.json()["duration_s"] == pytest.approx(12.5) and r.json()["params"]["speed_scale"] == 0.8
+    r = therapist.patch(f"/schedules/{a['id']}", json={"start": (t0 + timedelta(minutes=2)).isoformat()})
+    assert r.status_code == 200, r.text  # moving within its own slot does not clash with itself
+    entries = admin.get("/audit", params={"entity": "schedule", "entity_id": b["id"]}).json()["data"]
+    assert [e["action"] for e in entries] == ["update", "create"]
+    assert entries[0]["before"]["params"]["speed_scale"] == 1.0 and entries[0]["after"]["params"]["speed_scale"] == 0.8
+    for body, field in (({"robot": None}, "robot"), ({"start": "2001-01-01T00:00:00Z"}, "start")):
+        r = therapist.patch(f"/schedules/{b['id']}", json=body)
+        assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith(f"{field}:")
+
+
+def test_bad_bodies_name_the_field_and_write_nothing(therapist, admin, profile):
+    patient = new_patient(therapist)
+    before = admin.get("/audit", params={"entity": "schedule", "limit": 1}).json()["count"]
+    t = future()
+    cases = [
+        ({"start": "2030-06-01T09:00:00"}, "start: Input should have timezone info"),
+        ({"start": (datetime.now(UTC) - timedelta(minutes=1)).isoformat()}, "start: must not be in the past"),
+        ({"start": "tomorrow"}, "start: Input should be a valid datetime"),
+        ({"params": {"gain_adm": [0.01] * 3, "speed_scale": 1.0}}, "params.gain_adm: List should have at least 4"),
+        (
+            {"params": {"gain_adm": [0.01, 0.0, 0.01, 0.01], "speed_scale": 1.0}},
+            "params.gain_adm.1: Input should be greater than 0",
+        ),
+        (
+            {"params": {"gain_adm": [0.01, 0.01, 0.2, 0.01], "speed_scale": 1.0}},
+            "params.gain_adm.2: Input should be less than or equal to 0.1",
+        ),
+        (
+            {"params": {"gain_adm": [0.01] * 4, "speed_scale": 0.4}},
+            "params.speed_scale: Input should be greater than or equal to 0.5",
+        ),
+        (
+            {"params": {"gain_adm": [0.01] * 4, "speed_scale": 1.1}},
+            "params.speed_scale: Input should be less than or equal to 1",
+        ),
+        ({"params": {"gain_adm": [0.01] * 4}}, "params.speed_scale: Field required"),
+        ({"robot": ""}, "robot: String should have at least 1 character"),
+        ({"robot": "genu 1"}, "robot: String should match pattern"),
+        ({"patient_id": 424242}, "patient_id: no patient 424242"),
+        ({"profile_id": 424242}, "profile_id: no profile 424242"),
+    ]
+    for over, msg in cases:
+        r = book(therapist, patient, profile, t, **over)
+        assert r.status_code == 422, (over, r.text)
+        assert r.json()["detail"][0]["msg"].startswith(msg), (msg, r.json())
+    assert admin.get("/audit", params={"entity": "schedule", "limit": 1}).json()["count"] == before
+    assert therapist.get("/schedules", params={"patient_id": patient["id"], "cancelled": True}).json()["count"] == 0
+
+
+def test_archived_patient_foreign_profile_and_infeasible_profile_are_refused(therapist, profile):
+    archived = new_patient(therapist)
+    assert therapist.delete(f"/patients/{archived['id']}").status_code == 200
+    r = book(therapist, archived, profile, future())
+    assert (
+        r.status_code == 409
+        and r.json()["detail"] == f"patient_id: patient {archived['id']} is archived (restore it first)"
+    )
+    owner, other = new_patient(therapist), new_patient(therapist)
+    own = therapist.post(
+        "/profiles", data={"name": unique("own-"), "patient_id": str(owner["id"])}, files={"position": ("p", POSE)}
+    ).json()
+    r = book(therapist, other, own, future())
+    assert (
+        r.status_code == 422
+        and r.json()["detail"][0]["msg"] == f"profile_id: profile {own['id']} belongs to patient {owner['id']}"
+    )
+    assert book(therapist, owner, own, future()).status_code == 201
+    bad = therapist.post(
+        "/profiles", data={"name": unique("far-")}, files={"position": ("p", "0.0388 0.4 0.11 0.06\n")}
+    ).json()
+    r = book(therapist, owner, bad, future())
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith(
+        f"profile_id: profile {bad['id']} leaves the robot's limits"
+    )
+
+
+def test_list_filters(therapist, viewer, profile):
+    p1, p2 = new_patient(therapist), new_patient(therapist)
+    t0 = future()
+    robot = unique("r")
+    s1 = book(therapist, p1, profile, t0, robot=robot).json()
+    s2 = book(therapist, p2, profile, t0 + timedelta(hours=2), robot=robot).json()
+    s3 = book(therapist, p1, profile, t0 + timedelta(hours=4), robot=robot).json()
+    ids = lambda **q: [s["id"] for s in viewer.get("/schedules", params=q).json()["data"]]  # noqa: E731
+    assert ids(robot=robot) == [s1["id"], s2["id"], s3["id"]]
+    assert ids(robot=robot, patient_id=p1["id"]) == [s1["id"], s3["id"]]
+    frm, to = (t0 + timedelta(hours=1)).isoformat(), (t0 + timedelta(hours=3)).isoformat()
+    assert ids(robot=robot, **{"from": frm, "to": to}) == [s2["id"]]
+    assert ids(robot=robot, **{"from": (t0 + timedelta(seconds=5)).isoformat()}) == [s1["id"], s2["id"], s3["id"]]
+    therapist.delete(f"/schedules/{s2['id']}")
+    assert ids(robot=robot) == [s1["id"], s3["id"]]
+    assert ids(robot=robot, cancelled=True) == [s1["id"], s2["id"], s3["id"]]
+    r = viewer.get("/schedules", params={"from": to, "to": frm})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"] == "to: must be after from"
+    r = viewer.get("/schedules", params={"from": "2030-01-01T00:00:00"})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("from:")
+
+
+def test_roles_and_not_found(server, therapist, viewer, profile):
+    patient = new_patient(therapist)
+    assert book(viewer, patient, profile, future()).status_code == 403
+    assert httpx.get(f"{server.url}/api/v1/schedules").status_code == 401
+    assert viewer.get("/schedules/999999").json()["detail"] == "schedule 999999: not found"
+    assert therapist.patch("/schedules/999999", json={"robot": "x"}).status_code == 404
+    assert therapist.delete("/schedules/999999").status_code == 404
+    s = book(therapist, patient, profile, future()).json()
+    assert viewer.delete(f"/schedules/{s['id']}").status_code == 403
+    assert viewer.patch(f"/schedules/{s['id']}", json={"robot": "x"}).status_code == 403
