@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -24,7 +25,8 @@ def default_database_url() -> str:
 
 
 class Settings(BaseSettings):
-    """Configuration of the clinic service (env vars ``GENU_DATABASE_URL``, ``GENU_TOKEN_TTL_S``)."""
+    """Configuration of the clinic service (env vars ``GENU_DATABASE_URL``, ``GENU_TOKEN_TTL_S``,
+    ``GENU_ZENOH_CONNECT``, ``GENU_ZENOH_MODE``, ``GENU_ROBOT``)."""
 
     model_config = SettingsConfigDict(env_prefix="GENU_", extra="ignore")
 
@@ -33,6 +35,17 @@ class Settings(BaseSettings):
         description="SQLAlchemy URL: sqlite:///path or postgresql+psycopg://user:pw@host:port/db",
     )
     token_ttl_s: int = Field(default=8 * 3600, ge=60, le=30 * 86400, description="bearer token lifetime, in s")
+    zenoh_connect: str = Field(
+        default="tcp/127.0.0.1:7447", description="Zenoh endpoints of the control core(s), comma-separated"
+    )
+    zenoh_mode: Literal["client", "peer"] = Field(default="peer", description="Zenoh mode (peer: multicast off)")
+    robot: str = Field(
+        default="genu1", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$", description="robot for /healthz"
+    )
+
+    @property
+    def zenoh_endpoints(self) -> list[str]:
+        return [e.strip() for e in self.zenoh_connect.split(",") if e.strip()]
 
     @field_validator("database_url")
     @classmethod

@@ -6,7 +6,9 @@ from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
+from backend.core_link import CoreUnreachable
 from backend.crud.errors import Conflict, Invalid, NotFound, TooLarge
+from backend.crud.sessions import CoreRefused
 
 _SOURCES = ("body", "query", "path", "header", "cookie")
 
@@ -47,7 +49,17 @@ async def _too_large(_: Request, exc: TooLarge) -> JSONResponse:
     return JSONResponse(status_code=status.HTTP_413_CONTENT_TOO_LARGE, content={"detail": str(exc)})
 
 
+async def _core_refused(_: Request, exc: CoreRefused) -> JSONResponse:
+    return JSONResponse(status_code=status.HTTP_409_CONFLICT, content={"detail": str(exc)})
+
+
+async def _core_unreachable(_: Request, exc: CoreUnreachable) -> JSONResponse:
+    return JSONResponse(status_code=status.HTTP_503_SERVICE_UNAVAILABLE, content={"detail": str(exc)})
+
+
 def install(app: FastAPI) -> None:
+    app.add_exception_handler(CoreRefused, _core_refused)
+    app.add_exception_handler(CoreUnreachable, _core_unreachable)
     app.add_exception_handler(RequestValidationError, _validation)
     app.add_exception_handler(NotFound, _not_found)
     app.add_exception_handler(Conflict, _conflict)

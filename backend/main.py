@@ -12,6 +12,8 @@ from backend import errors
 from backend.api.main import api_router
 from backend.api.routes import health
 from backend.config import Settings
+from backend.core_link import CoreLink
+from backend.ingest import Ingestor
 from backend.migrate import upgrade_to_head
 from db.engine import make_engine, make_sessionmaker
 
@@ -29,9 +31,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(settings.database_url)
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
+        link = app.state.core_link = CoreLink(settings)
+        await anyio.to_thread.run_sync(link.open)
+        ingestor = Ingestor(app.state.sessionmaker, link)
+        ingestor.start()  # resumes every incomplete session
         try:
             yield
         finally:
+            await anyio.to_thread.run_sync(ingestor.stop)
+            await anyio.to_thread.run_sync(link.close)
             engine.dispose()
 
     app = FastAPI(title="genu clinic service", version="0.1.0", lifespan=lifespan)

@@ -2,7 +2,19 @@
 
 from db.base import Base, UTCDateTime, utcnow
 from db.engine import make_engine, make_sessionmaker
-from db.models import ROLES, SCHEDULE_STATUSES, SIDES, ApiToken, AuditEntry, Patient, Profile, Schedule, User
+from db.models import (
+    ROLES,
+    SCHEDULE_STATUSES,
+    SIDES,
+    ApiToken,
+    AuditEntry,
+    Patient,
+    Profile,
+    Schedule,
+    Session,
+    SessionTick,
+    User,
+)
 
 __all__ = [
     "ROLES",
@@ -14,6 +26,8 @@ __all__ = [
     "Patient",
     "Profile",
     "Schedule",
+    "Session",
+    "SessionTick",
     "UTCDateTime",
     "User",
     "make_engine",

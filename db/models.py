@@ -148,3 +148,35 @@ class Schedule(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
     cancelled_at: Mapped[datetime | None]
+
+
+class Session(Base):
+    """One run of a schedule on its robot. ``session_key`` is the core's session id (``s<id>-<schedule>``);
+    ``state`` is the core's last reported state; ``outcome`` (the final state: finished, stopped or faulted)
+    is set once the core's session log is complete and stored in ``SessionTick`` rows (``ticks_stored``)."""
+
+    __tablename__ = "sessions"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    schedule_id: Mapped[int] = mapped_column(ForeignKey("schedules.id", ondelete="RESTRICT"), index=True)
+    robot: Mapped[str] = mapped_column(String(64), index=True)
+    session_key: Mapped[str] = mapped_column(String(64), unique=True)
+    state: Mapped[str] = mapped_column(String(16))
+    outcome: Mapped[str | None] = mapped_column(String(16))
+    fault: Mapped[str | None] = mapped_column(Text)
+    started_at: Mapped[datetime] = mapped_column(default=utcnow)
+    ended_at: Mapped[datetime | None]
+    ticks_stored: Mapped[int] = mapped_column(Integer, default=0)
+    created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+
+
+class SessionTick(Base):
+    """One line of a session's log (``controlcore.wire.LOG_COLUMNS``, CSV text), ``seq`` from 0 without gaps."""
+
+    __tablename__ = "session_ticks"
+    __table_args__ = (UniqueConstraint("session_id", "seq", name="uq_session_ticks_session_id_seq"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
+    seq: Mapped[int] = mapped_column(Integer)
+    line: Mapped[str] = mapped_column(Text)

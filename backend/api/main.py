@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from backend.api.routes import audit, auth, patients, profiles, schedules, users
+from backend.api.routes import audit, auth, patients, profiles, schedules, sessions, users
 
 api_router = APIRouter()
 api_router.include_router(auth.router)
@@ -12,4 +12,5 @@ api_router.include_router(users.router)
 api_router.include_router(patients.router)
 api_router.include_router(profiles.router)
 api_router.include_router(schedules.router)
+api_router.include_router(sessions.router)
 api_router.include_router(audit.router)

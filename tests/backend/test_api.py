@@ -57,10 +57,10 @@ def new_patient(therapist: httpx.Client, **over) -> dict:
     return r.json()
 
 
-def test_healthz_reports_db_and_an_unknown_core(server):
+def test_healthz_reports_db_and_a_core_that_is_down(server):
     r = httpx.get(f"{server.url}/healthz")
-    assert r.status_code == 200
-    assert r.json() == {"status": "ok", "db": "ok", "core": "unknown"}
+    assert r.status_code == 200  # no core on the default endpoint: reported, not an error
+    assert r.json() == {"status": "ok", "db": "ok", "core": "down"}
 
 
 def test_openapi_lists_the_api_under_v1(server):

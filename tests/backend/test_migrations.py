@@ -13,7 +13,7 @@ from sqlalchemy.exc import IntegrityError
 from backend.migrate import downgrade_to_base, upgrade_to_head
 from db import Base, Patient, User, make_engine, make_sessionmaker
 
-TABLES = {"users", "api_tokens", "audit_entries", "patients", "profiles", "schedules"}
+TABLES = {"users", "api_tokens", "audit_entries", "patients", "profiles", "schedules", "sessions", "session_ticks"}
 
 
 def _tables(url: str) -> set[str]:

@@ -13,8 +13,8 @@ router = APIRouter(tags=["health"])
 def healthz(request: Request, response: Response) -> dict[str, str]:
     """``db``: "ok" when ``SELECT 1`` succeeds, else "unreachable" (and HTTP 503).
 
-    ``core``: always "unknown" for now: the backend has no link to the control core yet (``core_link.py``
-    comes with the sessions work), so its reachability is not checked.
+    ``core``: "up" when the default robot's core (``GENU_ROBOT``) answers a status query within 0.5 s,
+    else "down" (informational: the HTTP status follows the database only).
     """
     try:
         with request.app.state.engine.connect() as conn:
@@ -23,4 +23,4 @@ def healthz(request: Request, response: Response) -> dict[str, str]:
     except SQLAlchemyError:
         db = "unreachable"
         response.status_code = status.HTTP_503_SERVICE_UNAVAILABLE
-    return {"status": "ok" if db == "ok" else "degraded", "db": db, "core": "unknown"}
+    return {"status": "ok" if db == "ok" else "degraded", "db": db, "core": request.app.state.core_link.core_status()}

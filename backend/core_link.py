@@ -1,0 +1,85 @@
+"""The backend's only link to the live control core: one Zenoh session per app, queries of
+``genu/<robot>/cmd/<verb>`` and ``genu/<robot>/log/<session>`` (schema in ``controlcore.wire``).
+
+The session is opened in the app's lifespan (``CoreLink.open``) and closed at shutdown; it is not
+reopened when lost. A query nobody answers (no core for the robot, or no route to it) raises
+``CoreUnreachable``; a reply that is not a schema-1 message raises ``wire.WireError``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import zenoh
+
+from backend.config import Settings
+from controlcore import wire
+
+log = logging.getLogger("genu.core_link")
+
+COMMAND_TIMEOUT_S = 5.0  # load checks the profile and fits the DMP before it replies
+STATUS_TIMEOUT_S = 0.5  # /healthz
+LOG_TIMEOUT_S = 5.0
+
+
+class CoreUnreachable(Exception):
+    """No reply from the robot's core."""
+
+    def __init__(self, robot: str, what: str = "") -> None:
+        self.robot = robot
+        super().__init__(f"control core of robot {robot!r} is unreachable{what}")
+
+
+def zenoh_config(settings: Settings) -> zenoh.Config:
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(settings.zenoh_mode))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("connect/endpoints", json.dumps(settings.zenoh_endpoints))
+    return cfg
+
+
+class CoreLink:
+    def __init__(self, settings: Settings) -> None:
+        self.settings = settings
+        self._z: zenoh.Session | None = None
+
+    def open(self) -> None:
+        try:
+            self._z = zenoh.open(zenoh_config(self.settings))
+        except Exception as exc:  # e.g. client mode with no router: the API still serves the DB
+            log.warning("cannot open the Zenoh session (%s): the core is unreachable until restart", exc)
+            self._z = None
+
+    def close(self) -> None:
+        if self._z is not None:
+            self._z.close()
+            self._z = None
+
+    def _get(self, robot: str, selector: str, payload: bytes | None, timeout: float) -> dict:
+        if self._z is None:
+            raise CoreUnreachable(robot, " (no Zenoh session)")
+        replies = self._z.get(selector, payload=payload, timeout=timeout)
+        for r in replies:
+            if r.ok is not None:
+                return wire.decode(r.ok.payload.to_bytes())
+        raise CoreUnreachable(robot)
+
+    def command(self, robot: str, verb: str, payload: dict | None = None, timeout: float = COMMAND_TIMEOUT_S) -> dict:
+        """Send ``verb`` (one of wire.COMMANDS) and return the core's reply ``{"v", "ok", "reason", "state", ...}``."""
+        if verb not in wire.COMMANDS:
+            raise ValueError(f"unknown command {verb!r}")
+        body = None if payload is None else wire.encode({"v": wire.SCHEMA_VERSION, **payload})
+        return self._get(robot, f"{wire.keys(robot)['cmd']}/{verb}", body, timeout)
+
+    def fetch_log_page(self, robot: str, session_key: str, start: int, timeout: float = LOG_TIMEOUT_S) -> dict:
+        """One page of the session log from tick ``start``: ``{ok, columns, rows, start, next, complete, meta}``."""
+        return self._get(robot, f"{wire.keys(robot)['log']}/{session_key}?from={int(start)}", None, timeout)
+
+    def core_status(self) -> str:
+        """ "up" when the default robot's core answers ``status`` within STATUS_TIMEOUT_S, else "down"."""
+        try:
+            self.command(self.settings.robot, "status", timeout=STATUS_TIMEOUT_S)
+        except (CoreUnreachable, wire.WireError):
+            return "down"
+        return "up"

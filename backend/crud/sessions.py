@@ -1,0 +1,195 @@
+"""Sessions: a schedule run on its robot's core (load + start over Zenoh), the commands forwarded to it,
+and the ingestion of the core's session log into ``session_ticks``."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session as DbSession
+
+from backend.core_link import CoreLink
+from backend.crud import audit
+from backend.crud.errors import Conflict, Invalid, NotFound
+from backend.crud.profiles import table
+from backend.crud.schedules import get_schedule
+from db.base import utcnow
+from db.models import Profile, Session, SessionTick, User
+
+FIELDS = ("schedule_id", "robot", "session_key", "state", "outcome")
+FORWARDED = ("pause", "resume", "stop", "estop")
+
+
+class CoreRefused(Exception):
+    """The core answered ``ok: false`` (HTTP 409 with its reason)."""
+
+
+def session_key(session_id: int, schedule_id: int) -> str:
+    return f"s{session_id}-{schedule_id}"
+
+
+def get_session(db: DbSession, session_id: int) -> Session:
+    s = db.get(Session, session_id)
+    if s is None:
+        raise NotFound("session", session_id)
+    return s
+
+
+def list_sessions(db: DbSession, schedule_id: int | None, skip: int, limit: int) -> tuple[list[Session], int]:
+    q = select(Session)
+    if schedule_id is not None:
+        q = q.where(Session.schedule_id == schedule_id)
+    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
+    return list(db.scalars(q.order_by(Session.id).offset(skip).limit(limit)).all()), count
+
+
+def load_request(profile: Profile, params: dict[str, Any], key: str) -> dict[str, Any]:
+    """The core's ``load`` payload. ``speed_scale`` is not a controller setting: only 1.0 is accepted."""
+    if float(params.get("speed_scale", 1.0)) != 1.0:
+        raise Invalid("params.speed_scale", "params.speed_scale: not supported by the core yet")
+    core_params = {"gain_adm": list(params["gain_adm"])} if "gain_adm" in params else {}
+    return {
+        "session": key,
+        "profile": table(profile, "position").tolist(),
+        "force": None if profile.force is None else table(profile, "force").tolist(),
+        "dt_s": profile.dt_s,
+        "params": core_params,
+    }
+
+
+def start_session(db: DbSession, link: CoreLink, actor: User, schedule_id: int) -> Session:
+    """Load and start the schedule's profile on its robot. The row is committed only once the core has
+    started; a refusal raises CoreRefused, no core CoreUnreachable (and nothing is stored)."""
+    sched = get_schedule(db, schedule_id)
+    if sched.status != "scheduled":
+        raise Conflict("schedule_id", f"schedule {schedule_id} is cancelled")
+    profile = db.get(Profile, sched.profile_id)
+    assert profile is not None
+    try:
+        s = Session(
+            schedule_id=sched.id,
+            robot=sched.robot,
+            session_key=f"pending-{utcnow().timestamp()}",
+            state="loading",
+            ticks_stored=0,
+            created_by=actor.id,
+        )
+        db.add(s)
+        db.flush()
+        s.session_key = session_key(s.id, sched.id)
+        req = load_request(profile, sched.params, s.session_key)
+        r = link.command(sched.robot, "load", req)
+        if not r.get("ok"):
+            raise CoreRefused(f"robot {sched.robot!r} refused load: {r.get('reason')}")
+        r = link.command(sched.robot, "start")
+        if not r.get("ok"):
+            raise CoreRefused(f"robot {sched.robot!r} refused start: {r.get('reason')}")
+        s.state = r.get("state", "running")
+        s.started_at = utcnow()
+        audit.record(db, actor, "start", "session", s.id, None, audit.snapshot(s, FIELDS))
+        db.commit()
+    except Exception:
+        db.rollback()
+        raise
+    return s
+
+
+def forward(db: DbSession, link: CoreLink, actor: User, session_id: int, verb: str) -> tuple[Session, dict]:
+    """Forward pause/resume/stop/estop to the session's robot; e-stop goes out before any check."""
+    s = get_session(db, session_id)
+    if verb == "estop":
+        r = link.command(s.robot, verb)
+    else:
+        if s.outcome is not None:
+            raise Conflict("session", f"session {s.id} has ended ({s.outcome})")
+        st = link.command(s.robot, "status")
+        if st.get("session") != s.session_key:
+            raise CoreRefused(f"robot {s.robot!r} is on session {st.get('session')!r}, not {s.session_key!r}")
+        r = link.command(s.robot, verb)
+    if not r.get("ok"):
+        raise CoreRefused(f"robot {s.robot!r} refused {verb}: {r.get('reason')}")
+    if s.outcome is None:
+        db.execute(update(Session).where(Session.id == s.id).values(state=r["state"]))
+    audit.record(db, actor, verb, "session", s.id, None, {"state": r["state"]})
+    db.commit()
+    db.refresh(s)
+    return s, r
+
+
+def ticks(db: DbSession, session_id: int, start: int, limit: int) -> list[str]:
+    get_session(db, session_id)
+    q = (
+        select(SessionTick.line)
+        .where(SessionTick.session_id == session_id, SessionTick.seq >= start)
+        .order_by(SessionTick.seq)
+        .limit(limit)
+    )
+    return list(db.scalars(q).all())
+
+
+# ---------------------------------------------------------------- ingestion
+def incomplete(db: DbSession) -> list[tuple[int, str, str]]:
+    rows = db.execute(select(Session.id, Session.robot, Session.session_key).where(Session.outcome.is_(None)))
+    return [tuple(r) for r in rows]
+
+
+def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = None) -> bool:
+    """Store the page's lines with seq >= ticks_stored, in one transaction with the new ticks_stored;
+    mark the session ended when the page completes the log, with the outcome ``final["state"]`` (the
+    core's status while still on this session) or else the last line's state. Returns whether more
+    pages follow."""
+    try:
+        s = db.get(Session, session_id, with_for_update=db.get_bind().dialect.name == "postgresql")
+        assert s is not None
+        stored = s.ticks_stored
+        last_state = None
+        text = page.get("rows") or ""
+        for line in text.split("\n") if text else []:
+            seq = int(line.split(",", 1)[0])
+            if seq < stored:
+                continue
+            if seq != stored:  # a gap: stop here, the next fetch starts again at ticks_stored
+                break
+            db.add(SessionTick(session_id=s.id, seq=seq, line=line))
+            stored += 1
+            last_state = line.split(",", 3)[2]
+        s.ticks_stored = stored
+        if last_state is not None:
+            s.state = last_state
+        more = page.get("next") is not None
+        if page.get("complete") and stored >= int(page.get("start", 0)) + (len(text.split("\n")) if text else 0):
+            if last_state is None:
+                last = db.scalar(
+                    select(SessionTick.line).where(SessionTick.session_id == s.id).order_by(SessionTick.seq.desc())
+                )
+                last_state = last.split(",", 3)[2] if last else page.get("state")
+            if final is not None:
+                last_state = final.get("state") or last_state
+                s.fault = final.get("fault")
+            s.state = s.outcome = last_state
+            s.ended_at = utcnow()
+            more = False
+        db.commit()
+    except Exception:
+        db.rollback()
+        raise
+    return more
+
+
+def ingest_once(sessionmaker: Any, link: CoreLink) -> None:
+    """One pass over every incomplete session (a core that does not answer is tried again next pass)."""
+    with sessionmaker() as db:
+        todo = incomplete(db)
+    for session_id, robot, key in todo:
+        for _ in range(1000):  # pages of 10,000 rows
+            with sessionmaker() as db:
+                stored = get_session(db, session_id).ticks_stored
+                page = link.fetch_log_page(robot, key, stored)
+                if not page.get("ok"):
+                    break
+                final = None
+                if page.get("complete"):  # the log is closed: the core's state is the session's outcome
+                    st = link.command(robot, "status", timeout=1.0)
+                    final = st if st.get("session") == key else None
+                if not store_page(db, session_id, page, final):
+                    break
