@@ -7,11 +7,13 @@ reachable the PostgreSQL cases are skipped (or fail under ``CI``).
 
 from __future__ import annotations
 
+import itertools
 import os
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 
 PG_ADMIN_URL = os.environ.get("GENU_TEST_PG_ADMIN_URL", "postgresql://postgres@127.0.0.1:5432/test")
@@ -110,3 +112,54 @@ def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
         with LiveServer(url) as live:
             create_account(url, "root", "admin", "root-password")
             yield live
+
+
+# ---- API clients and accounts, shared by the API test modules (module scope: one set per server)
+
+_ids = itertools.count(1)
+
+
+def unique(prefix: str) -> str:
+    return f"{prefix}{next(_ids)}"
+
+
+def login(server, name: str, password: str) -> httpx.Response:
+    return httpx.post(f"{server.url}/api/v1/auth/login", data={"username": name, "password": password})
+
+
+def client_for(server, name: str, password: str) -> httpx.Client:
+    r = login(server, name, password)
+    assert r.status_code == 200, r.text
+    token = r.json()["access_token"]
+    return httpx.Client(base_url=f"{server.url}/api/v1", headers={"Authorization": f"Bearer {token}"})
+
+
+@pytest.fixture(scope="module")
+def admin(server) -> Iterator[httpx.Client]:
+    with client_for(server, "root", "root-password") as c:
+        yield c
+
+
+def _account(server, admin: httpx.Client, role: str) -> Iterator[httpx.Client]:
+    name = unique(role)
+    r = admin.post("/users", json={"name": name, "role": role, "password": "secret-pass"})
+    assert r.status_code == 201, r.text
+    with client_for(server, name, "secret-pass") as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def therapist(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "therapist")
+
+
+@pytest.fixture(scope="module")
+def viewer(server, admin) -> Iterator[httpx.Client]:
+    yield from _account(server, admin, "viewer")
+
+
+def new_patient(therapist: httpx.Client, **over) -> dict:
+    body = {"code": unique("P-"), "name": "Ana Souza", "date_of_birth": "1961-04-30", "side": "left"} | over
+    r = therapist.post("/patients", json=body)
+    assert r.status_code == 201, r.text
+    return r.json()

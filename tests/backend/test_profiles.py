@@ -3,33 +3,15 @@ every refused input (with nothing written), versioning, immutability, tables and
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import httpx
 import pytest
 
-from tests.backend.test_api import _account, client_for, new_patient, unique
+from tests.backend.conftest import new_patient, unique
 
 T2 = "ref_cart_TE0_CF1_VFS1.txt"
 T2_FORCE = "ref_Fent_TE0_CF1_VFS1.txt"
 T1 = "ref_cart_TRR15_CF1_VS1.txt"
 POSE = "0.048800 0.729100 0.072600 -0.024000\n"
-
-
-@pytest.fixture(scope="module")
-def admin(server) -> Iterator[httpx.Client]:
-    with client_for(server, "root", "root-password") as c:
-        yield c
-
-
-@pytest.fixture(scope="module")
-def therapist(server, admin) -> Iterator[httpx.Client]:
-    yield from _account(server, admin, "therapist")
-
-
-@pytest.fixture(scope="module")
-def viewer(server, admin) -> Iterator[httpx.Client]:
-    yield from _account(server, admin, "viewer")
 
 
 def upload(

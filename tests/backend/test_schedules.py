@@ -3,33 +3,16 @@ conflicts with the 5 min setup margin, archived patients, filters, PATCH, cancel
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta, timezone
 
 import httpx
 import pytest
 
-from tests.backend.test_api import _account, client_for, new_patient, unique
+from tests.backend.conftest import new_patient, unique
 
 POSE = "0.048800 0.729100 0.072600 -0.024000\n"
 PARAMS = {"gain_adm": [0.01, 0.01, 0.02, 0.02], "speed_scale": 1.0}
 _day = iter(range(10, 10_000))
-
-
-@pytest.fixture(scope="module")
-def admin(server) -> Iterator[httpx.Client]:
-    with client_for(server, "root", "root-password") as c:
-        yield c
-
-
-@pytest.fixture(scope="module")
-def therapist(server, admin) -> Iterator[httpx.Client]:
-    yield from _account(server, admin, "therapist")
-
-
-@pytest.fixture(scope="module")
-def viewer(server, admin) -> Iterator[httpx.Client]:
-    yield from _account(server, admin, "viewer")
 
 
 @pytest.fixture(scope="module")
