@@ -349,6 +349,83 @@ def cmd_api(args: argparse.Namespace) -> int:
     return 0
 
 
+def _zenoh_client_side(mode: str, connect: list[str] | None):
+    from controlcore.service import zenoh_config
+
+    try:
+        return zenoh_config(mode=mode, connect=connect or ["tcp/127.0.0.1:7447"])
+    except Exception as exc:  # zenoh raises its own error types for bad endpoints
+        raise UsageError(f"bad Zenoh configuration: {exc}") from None
+
+
+def cmd_viewer(args: argparse.Namespace) -> int:
+    from controlcore.wire import WireError, keys
+
+    if not 1 <= args.port <= 65535:
+        raise UsageError(f"--port must be between 1 and 65535, got {args.port}")
+    try:
+        keys(args.robot)
+    except WireError as exc:
+        raise UsageError(str(exc)) from None
+    zcfg = _zenoh_client_side(args.mode, args.connect)
+    from web.viewer import serve
+
+    try:
+        return serve(args.robot, args.host, args.port, zcfg)
+    except OSError as exc:
+        raise UsageError(f"cannot serve the viewer on {args.host}:{args.port}: {exc.strerror or exc}") from None
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    import zenoh
+
+    from controlcore.service import zenoh_config
+
+    listen = args.listen or ["tcp/127.0.0.1:7447"]
+    try:
+        cfg = zenoh_config(mode="router", listen=listen)
+        session = zenoh.open(cfg)
+    except Exception as exc:  # a taken port or a bad endpoint
+        raise UsageError(f"cannot start the Zenoh router on {', '.join(listen)}: {exc}") from None
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"genu router: listening on {', '.join(listen)}", flush=True)
+    try:
+        stop.wait()
+    finally:
+        session.close()
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    import subprocess
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent / "bench" / "report.py"
+    if not script.is_file():
+        raise UsageError(f"no benchmark suite at {script.parent} (genu bench runs from a source checkout)")
+    extra = ["--quick"] if args.quick else []
+    return subprocess.call([sys.executable, str(script), "--out", args.out, *extra])
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from genu_up import UpConfig, up
+
+    for name in ("port", "viewer_port"):
+        v = getattr(args, name)
+        if not 1 <= v <= 65535:
+            raise UsageError(f"--{name.replace('_', '-')} must be between 1 and 65535, got {v}")
+    settings = _backend_settings()
+    _migrate(settings.database_url)
+    return up(
+        UpConfig(settings=settings, host=args.host, port=args.port, viewer_port=args.viewer_port, robot=args.robot)
+    )
+
+
 def _read_password(from_stdin: bool) -> str:
     if from_stdin:
         return sys.stdin.readline().rstrip("\r\n")
@@ -455,6 +532,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--host", default="127.0.0.1", help="address to listen on")
     p.add_argument("--port", type=int, default=8000, help="TCP port")
     p.set_defaults(func=cmd_api)
+
+    p = sub.add_parser("viewer", help="the live 3D view of one robot (viser), fed by its core's state over Zenoh")
+    p.add_argument("--robot", default="genu1", help="robot id: subscribes to genu/<robot>/state")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve the 3D view on")
+    p.add_argument("--port", type=int, default=8080, help="TCP port of the 3D view")
+    p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh mode (client: via a router)")
+    p.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447, the core)")
+    p.set_defaults(func=cmd_viewer)
+
+    p = sub.add_parser("router", help="a Zenoh router for the multi-host topology (cores and API in client mode)")
+    p.add_argument("--listen", action="append", help="endpoint to listen on (default tcp/127.0.0.1:7447)")
+    p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("up", help="everything on this machine: simulated core, API with the dashboard, 3D view")
+    p.add_argument("--host", default="127.0.0.1", help="address of the dashboard and the 3D view")
+    p.add_argument("--port", type=int, default=8000, help="TCP port of the dashboard and API")
+    p.add_argument("--viewer-port", type=int, default=8080, help="TCP port of the 3D view")
+    p.add_argument("--robot", default="genu1", help="the simulated robot's id")
+    p.set_defaults(func=cmd_up)
+
+    p = sub.add_parser("bench", help="every benchmark side by side with its peer: a markdown report and plots")
+    p.add_argument("--out", default="bench/report", help="output folder of report.md and the plots")
+    p.add_argument("--quick", action="store_true", help="short runs (minutes instead of tens of minutes)")
+    p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("admin", help="administration of the clinic database (GENU_DATABASE_URL)")
     admin = p.add_subparsers(dest="admin_command", required=True, parser_class=_Parser)

@@ -26,7 +26,7 @@ def default_database_url() -> str:
 
 class Settings(BaseSettings):
     """Configuration of the clinic service (env vars ``GENU_DATABASE_URL``, ``GENU_TOKEN_TTL_S``,
-    ``GENU_ZENOH_CONNECT``, ``GENU_ZENOH_MODE``, ``GENU_ROBOT``)."""
+    ``GENU_ZENOH_CONNECT``, ``GENU_ZENOH_MODE``, ``GENU_ROBOT``, ``GENU_ROBOTS``, ``GENU_VIEWER_URL``)."""
 
     model_config = SettingsConfigDict(env_prefix="GENU_", extra="ignore")
 
@@ -42,6 +42,19 @@ class Settings(BaseSettings):
     robot: str = Field(
         default="genu1", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$", description="robot for /healthz"
     )
+    robots: str = Field(
+        default="",
+        pattern=r"^[A-Za-z0-9._,-]*$",
+        description="the clinic's robots, comma-separated (the dashboard's choice); empty: GENU_ROBOT alone",
+    )
+    viewer_url: str | None = Field(
+        default=None, pattern=r"^https?://\S+$", description="the live 3D view (genu viewer) the dashboard embeds"
+    )
+
+    @property
+    def robot_ids(self) -> list[str]:
+        ids = [r.strip() for r in self.robots.split(",") if r.strip()]
+        return ids or [self.robot]
 
     @property
     def zenoh_endpoints(self) -> list[str]:

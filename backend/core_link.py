@@ -2,14 +2,19 @@
 ``genu/<robot>/cmd/<verb>`` and ``genu/<robot>/log/<session>`` (schema in ``controlcore.wire``).
 
 The session is opened in the app's lifespan (``CoreLink.open``) and closed at shutdown; it is not
-reopened when lost. A query nobody answers (no core for the robot, or no route to it) raises
-``CoreUnreachable``; a reply that is not a schema-1 message raises ``wire.WireError``.
+reopened when lost. ``live(robot)`` subscribes (once per robot, shared by every browser) to
+``genu/<robot>/state`` and keeps only the latest message: the dashboard samples it at its own rate.
+A query nobody answers (no core for the robot, or no route to it) raises ``CoreUnreachable``;
+a reply that is not a schema-1 message raises ``wire.WireError``.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
+import threading
+import time
 
 import zenoh
 
@@ -39,10 +44,32 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
     return cfg
 
 
+class LiveState:
+    """The latest state message of one robot, written from Zenoh's callback thread.
+
+    ``latest()`` returns (payload, count, age_s): the raw message, how many have arrived, and the time
+    since the last one in s (inf before the first)."""
+
+    def __init__(self) -> None:
+        self._payload: bytes | None = None
+        self._count = 0
+        self._at = -math.inf
+
+    def receive(self, sample: zenoh.Sample) -> None:
+        self._payload = sample.payload.to_bytes()
+        self._at = time.monotonic()
+        self._count += 1
+
+    def latest(self) -> tuple[bytes | None, int, float]:
+        return self._payload, self._count, time.monotonic() - self._at
+
+
 class CoreLink:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self._z: zenoh.Session | None = None
+        self._live: dict[str, tuple[LiveState, zenoh.Subscriber]] = {}
+        self._live_lock = threading.Lock()
 
     def open(self) -> None:
         try:
@@ -52,9 +79,24 @@ class CoreLink:
             self._z = None
 
     def close(self) -> None:
+        with self._live_lock:
+            for _, sub in self._live.values():
+                sub.undeclare()
+            self._live.clear()
         if self._z is not None:
             self._z.close()
             self._z = None
+
+    def live(self, robot: str) -> LiveState:
+        """The robot's live state, subscribing on first use (raises CoreUnreachable without a session)."""
+        if self._z is None:
+            raise CoreUnreachable(robot, " (no Zenoh session)")
+        with self._live_lock:
+            if robot not in self._live:
+                state = LiveState()
+                sub = self._z.declare_subscriber(wire.keys(robot)["state"], state.receive)
+                self._live[robot] = (state, sub)
+            return self._live[robot][0]
 
     def _get(self, robot: str, selector: str, payload: bytes | None, timeout: float) -> dict:
         if self._z is None:

@@ -40,6 +40,11 @@ def _unauthorized(detail: str) -> HTTPException:
     return HTTPException(status.HTTP_401_UNAUTHORIZED, detail, headers={"WWW-Authenticate": "Bearer"})
 
 
+def bearer_token(token: Annotated[str | None, Depends(_bearer)]) -> str | None:
+    """The request's bearer token, unchecked (for routes that check it without holding a session)."""
+    return token
+
+
 def get_current_user(session: SessionDep, token: Annotated[str | None, Depends(_bearer)]) -> User:
     if not token:
         raise _unauthorized("not authenticated: send Authorization: Bearer <token> (from POST /api/v1/auth/login)")

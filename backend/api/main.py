@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from backend.api.routes import audit, auth, patients, profiles, schedules, sessions, users
+from backend.api.routes import audit, auth, config, patients, profiles, rehearsals, robots, schedules, sessions, users
 
 api_router = APIRouter()
 api_router.include_router(auth.router)
@@ -13,4 +13,7 @@ api_router.include_router(patients.router)
 api_router.include_router(profiles.router)
 api_router.include_router(schedules.router)
 api_router.include_router(sessions.router)
+api_router.include_router(rehearsals.router)
+api_router.include_router(robots.router)
+api_router.include_router(config.router)
 api_router.include_router(audit.router)

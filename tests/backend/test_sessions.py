@@ -37,11 +37,15 @@ def lab_text(rows: np.ndarray) -> str:
 class Backend:
     """``genu api`` as a subprocess on a free port."""
 
-    def __init__(self, tmp: Path, database_url: str, core_port: int) -> None:
-        self.env = environ(tmp, database_url) | {
-            "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{core_port}",
-            "GENU_ROBOT": ROBOT,
-        }
+    def __init__(self, tmp: Path, database_url: str, core_port: int, extra_env: dict[str, str] | None = None) -> None:
+        self.env = (
+            environ(tmp, database_url)
+            | {
+                "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{core_port}",
+                "GENU_ROBOT": ROBOT,
+            }
+            | (extra_env or {})
+        )
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.proc: subprocess.Popen | None = None
@@ -81,7 +85,7 @@ class Backend:
 
 
 class Stack:
-    def __init__(self, tmp: Path, database_url: str) -> None:
+    def __init__(self, tmp: Path, database_url: str, extra_env: dict[str, str] | None = None) -> None:
         self.core_port = free_port()
         self.log_dir = tmp / "core-logs"
         self.robot = SimRobot(T1[0], PatientSpec(), seed=1)
@@ -93,7 +97,7 @@ class Stack:
             clock=lambda: self.robot.time_s,
         )
         self.core.start()
-        self.backend = Backend(tmp, database_url, self.core_port)
+        self.backend = Backend(tmp, database_url, self.core_port, extra_env)
         self.backend.start()
         create_account(database_url, "root", "admin", "root-password")
         self.admin = self.client("root", "root-password")

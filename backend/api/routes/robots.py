@@ -1,0 +1,96 @@
+"""Robots: the live state stream of a robot's core for the dashboard, and its status.
+
+The stream is Server-Sent Events (one ``data: <state message JSON>`` per event, at most LIVE_RATE_HZ,
+a ``: keepalive`` comment every KEEPALIVE_S while the core is silent). The token is checked once, with
+a short-lived database session, so an open stream holds no database connection.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated
+
+import anyio
+from fastapi import APIRouter, Depends, HTTPException, Path, Request, status
+from fastapi.responses import StreamingResponse
+from sqlalchemy import select
+
+from backend.crud.users import user_for_token
+from backend.deps import ReaderUser, bearer_token
+from controlcore import wire
+from db.models import Schedule, Session
+
+router = APIRouter(prefix="/robots", tags=["robots"])
+
+LIVE_RATE_HZ = 25.0
+KEEPALIVE_S = 2.0
+RobotId = Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$")]
+
+
+def _reader(request: Request, token: str | None) -> None:
+    if not token:
+        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated: send Authorization: Bearer <token>")
+    with request.app.state.sessionmaker() as db:
+        user = user_for_token(db, token)
+        if user is None:
+            raise HTTPException(status.HTTP_401_UNAUTHORIZED, "token: invalid or expired, log in again")
+
+
+def _duration_s(request: Request, session_key: str) -> float | None:
+    """The session's planned duration (its schedule's, speed scaling included), None if unknown."""
+    with request.app.state.sessionmaker() as db:
+        return db.scalar(
+            select(Schedule.duration_s)
+            .join(Session, Session.schedule_id == Schedule.id)
+            .where(Session.session_key == session_key)
+        )
+
+
+@router.get("/{robot}/live", response_class=StreamingResponse)
+async def live(request: Request, robot: RobotId, token: Annotated[str | None, Depends(bearer_token)]):
+    """The core's state messages (``controlcore.wire.state_message``) plus ``time_left_s``, as SSE."""
+    await anyio.to_thread.run_sync(_reader, request, token)
+    feed = request.app.state.core_link.live(robot)
+    durations: dict[str, float | None] = {}
+
+    async def events() -> AsyncIterator[str]:
+        last = 0
+        quiet_s = 0.0
+        period = 1.0 / LIVE_RATE_HZ
+        while not await request.is_disconnected():
+            payload, count, _ = feed.latest()
+            if payload is not None and count != last:
+                last, quiet_s = count, 0.0
+                msg = json.loads(payload)
+                key = msg.get("session")
+                if key and key not in durations:
+                    durations[key] = await anyio.to_thread.run_sync(_duration_s, request, key)
+                total = durations.get(key) if key else None
+                progress = msg.get("progress") or 0.0
+                msg["time_left_s"] = None if total is None else max(0.0, total * (1.0 - progress))
+                yield f"data: {json.dumps(msg, separators=(',', ':'))}\n\n"
+            else:
+                quiet_s += period
+                if quiet_s >= KEEPALIVE_S:
+                    quiet_s = 0.0
+                    yield ": keepalive\n\n"
+            await anyio.sleep(period)
+
+    headers = {"Cache-Control": "no-cache", "X-Accel-Buffering": "no"}
+    return StreamingResponse(events(), media_type="text/event-stream", headers=headers)
+
+
+@router.get("/{robot}/status")
+def robot_status(request: Request, _: ReaderUser, robot: RobotId) -> dict:
+    """The core's ``status`` reply (state, session, fault, ...); 503 when no core answers."""
+    return request.app.state.core_link.command(robot, "status", timeout=1.0)
+
+
+@router.get("/{robot}/state")
+def robot_state(request: Request, _: ReaderUser, robot: RobotId) -> dict:
+    """The latest state message received from the robot's core; 503 when none arrived in the last 1 s."""
+    payload, _count, age_s = request.app.state.core_link.live(robot).latest()
+    if payload is None or age_s > 1.0:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, f"robot {robot!r}: no state from its core")
+    return wire.decode(payload)
