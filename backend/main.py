@@ -15,6 +15,7 @@ from backend.config import Settings
 from backend.core_link import CoreLink
 from backend.ingest import Ingestor
 from backend.migrate import upgrade_to_head
+from backend.rehearsal import Rehearsals
 from db.engine import make_engine, make_sessionmaker
 
 API_PREFIX = "/api/v1"
@@ -35,9 +36,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await anyio.to_thread.run_sync(link.open)
         ingestor = Ingestor(app.state.sessionmaker, link)
         ingestor.start()  # resumes every incomplete session
+        app.state.rehearsals = Rehearsals()
         try:
             yield
         finally:
+            app.state.rehearsals.close()
             await anyio.to_thread.run_sync(ingestor.stop)
             await anyio.to_thread.run_sync(link.close)
             engine.dispose()
