@@ -419,11 +419,25 @@ def cmd_up(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if not 1 <= v <= 65535:
             raise UsageError(f"--{name.replace('_', '-')} must be between 1 and 65535, got {v}")
+    from controlcore.wire import WireError, keys
+
+    try:
+        keys(args.robot)
+    except WireError as exc:
+        raise UsageError(str(exc)) from None
+    if not args.zenoh.startswith(("tcp/", "udp/")):
+        raise UsageError(f"--zenoh must be a Zenoh endpoint such as tcp/127.0.0.1:7447, got {args.zenoh!r}")
     settings = _backend_settings()
     _migrate(settings.database_url)
-    return up(
-        UpConfig(settings=settings, host=args.host, port=args.port, viewer_port=args.viewer_port, robot=args.robot)
+    cfg = UpConfig(
+        settings=settings,
+        host=args.host,
+        port=args.port,
+        viewer_port=args.viewer_port,
+        robot=args.robot,
+        zenoh_endpoint=args.zenoh,
     )
+    return up(cfg)
 
 
 def _read_password(from_stdin: bool) -> str:
@@ -550,6 +564,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8000, help="TCP port of the dashboard and API")
     p.add_argument("--viewer-port", type=int, default=8080, help="TCP port of the 3D view")
     p.add_argument("--robot", default="genu1", help="the simulated robot's id")
+    p.add_argument("--zenoh", default="tcp/127.0.0.1:7447", help="the core's Zenoh endpoint (loopback)")
     p.set_defaults(func=cmd_up)
 
     p = sub.add_parser("bench", help="every benchmark side by side with its peer: a markdown report and plots")

@@ -77,6 +77,9 @@ class CoreLink:
         except Exception as exc:  # e.g. client mode with no router: the API still serves the DB
             log.warning("cannot open the Zenoh session (%s): the core is unreachable until restart", exc)
             self._z = None
+            return
+        for robot in self.settings.robot_ids:  # so the first page load already has a state to show
+            self.live(robot)
 
     def close(self) -> None:
         with self._live_lock:
