@@ -149,6 +149,9 @@ class CoreService:
         self._last_omega = math.inf
         self._close_pending: str | None = None
         self._in_tick = False
+        # set by the telemetry thread when the session log cannot be written; the control thread then
+        # stops the exercise along the DMP, because a session that cannot be recorded must not go on
+        self._log_failure: str | None = None
         self.stats = {
             "ticks": 0,
             "overruns": 0,
@@ -295,6 +298,11 @@ class CoreService:
                 break
             cmd.result = self._apply(cmd, q, pose.y, now)
             cmd.done.set()
+        if self._log_failure is not None and self.state in (State.RUNNING, State.PAUSED):
+            self.fault = self._log_failure
+            self._stop_rate = 1.0
+            self._stop_elapsed = 0.0
+            self._transition(State.STOPPING, f"stopping safely: {self._log_failure}", cause=self._log_failure)
         out: TickOutput | None = None
         if self.state in MOVING and self._controller is not None:
             ctrl = self._controller
@@ -423,6 +431,7 @@ class CoreService:
             except Exception as exc:  # the drives refuse: say why, stay loaded
                 self.robot.brake()
                 return refuse(f"the actuators cannot be enabled: {exc}")
+            self._log_failure = None
             self._emit(("open", (self.session, now)))
             self._transition(State.RUNNING, f"session {self.session} started")
             return wire.reply(True, self.state.value, session=self.session)
@@ -459,29 +468,42 @@ class CoreService:
                 try:
                     log = SessionLog(self.cfg.log_dir, session, self.cfg.robot, self.cfg.dt_s, now)
                 except OSError as exc:
-                    log = None
-                    self._put_event(
-                        wire.event(
-                            "log_gap", now, self.cfg.robot, session, f"cannot open the session log: {exc.strerror}"
-                        )
-                    )
+                    log = self._log_failed(None, session, now, f"cannot open the session log: {exc.strerror}")
                 session_seq = 0
             elif kind == "close":
                 if log is not None:
-                    log.close(body)
+                    try:
+                        log.close(body)
+                    except OSError as exc:
+                        self._log_failed(log, log.session, 0.0, f"cannot close the session log: {exc.strerror}")
                     log = None
             elif kind == "event":
                 self._put_event(body)
             elif kind == "tick":
                 msg = self._state_message(body)
                 if log is not None and msg["session"] is not None:
-                    log.append(wire.log_line(msg, session_seq))
-                    log.flush_due(msg["t_s"])
+                    try:
+                        log.append(wire.log_line(msg, session_seq))
+                        log.flush_due(msg["t_s"])
+                    except OSError as exc:
+                        text = f"the session log failed at tick {session_seq}: {exc.strerror}"
+                        log = self._log_failed(log, msg["session"], msg["t_s"], text)
                     session_seq += 1
                 msg["sent_ns"] = time.monotonic_ns()
                 self._pub_state.put(wire.encode(msg))
         if log is not None:
-            log.close(self.state.value)
+            try:
+                log.close(self.state.value)
+            except OSError as exc:
+                self._log_failed(log, log.session, 0.0, f"cannot close the session log: {exc.strerror}")
+
+    def _log_failed(self, log: SessionLog | None, session: str, now: float, text: str) -> None:
+        """Telemetry thread: give up on the log (the disk is full or gone), say so, and have the control
+        thread stop the exercise safely. Returns None, the log from now on."""
+        if log is not None:
+            log.abandon()
+        self._log_failure = text
+        self._put_event(wire.event("log_gap", now, self.cfg.robot, session, text))
 
     def _put_event(self, ev: dict) -> None:
         if self._session_z is not None:

@@ -42,13 +42,18 @@ class SessionLog:
     """Appends tick lines; ``flush_due`` and ``close`` keep the durability promises above."""
 
     def __init__(self, log_dir: Path, session: str, robot: str, dt_s: float, now_s: float) -> None:
+        self.session = session
         self.path = log_path(log_dir, session)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = self.path.open("x", encoding="utf-8", newline="\n")  # never overwrite a session's log
         started = datetime.now(UTC).isoformat(timespec="milliseconds")
-        self._f.write(f"# genu session log v1 session={session} robot={robot} dt_s={dt_s:g} started={started}\n")
-        self._f.write(",".join(LOG_COLUMNS) + "\n")
-        self._f.flush()
+        try:
+            self._f.write(f"# genu session log v1 session={session} robot={robot} dt_s={dt_s:g} started={started}\n")
+            self._f.write(",".join(LOG_COLUMNS) + "\n")
+            self._f.flush()
+        except OSError:
+            self.abandon()
+            raise
         self._last_flush = now_s
         self.ticks = 0
 
@@ -61,6 +66,13 @@ class SessionLog:
         if now_s - self._last_flush >= FLUSH_EVERY_S:
             self._f.flush()
             self._last_flush = now_s
+
+    def abandon(self) -> None:
+        """Close the file without its end line, after a write failed: what reached the disk stays."""
+        try:
+            self._f.close()
+        except OSError:
+            pass  # the buffered tail cannot be written either: the log ends at the last flush
 
     def close(self, final_state: str) -> None:
         self._f.write(f"# end ticks={self.ticks} state={final_state}\n")
