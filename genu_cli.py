@@ -382,11 +382,14 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     import zenoh
 
-    from controlcore.service import zenoh_config
-
     listen = args.listen or ["tcp/127.0.0.1:7447"]
     try:
-        cfg = zenoh_config(mode="router", listen=listen)
+        # built here rather than with controlcore.service.zenoh_config: the router must restart fast,
+        # without importing numpy and the controller
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"router"')
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
         session = zenoh.open(cfg)
     except Exception as exc:  # a taken port or a bad endpoint
         raise UsageError(f"cannot start the Zenoh router on {', '.join(listen)}: {exc}") from None

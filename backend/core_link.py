@@ -1,11 +1,11 @@
 """The backend's only link to the live control core: one Zenoh session per app, queries of
 ``genu/<robot>/cmd/<verb>`` and ``genu/<robot>/log/<session>`` (schema in ``controlcore.wire``).
 
-The session is opened in the app's lifespan (``CoreLink.open``) and closed at shutdown; it is not
-reopened when lost. ``live(robot)`` subscribes (once per robot, shared by every browser) to
-``genu/<robot>/state`` and keeps only the latest message: the dashboard samples it at its own rate.
-A query nobody answers (no core for the robot, or no route to it) raises ``CoreUnreachable``;
-a reply that is not a schema-1 message raises ``wire.WireError``.
+The session is opened in the app's lifespan (``CoreLink.open``, retried until it succeeds) and closed at
+shutdown; once open, Zenoh itself reconnects to a restarted router or core. ``live(robot)`` subscribes
+(once per robot, shared by every browser) to ``genu/<robot>/state`` and keeps only the latest message:
+the dashboard samples it at its own rate. A query nobody answers (no core for the robot, or no route to
+it) raises ``CoreUnreachable``; a reply that is not a schema-1 message raises ``wire.WireError``.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ log = logging.getLogger("genu.core_link")
 
 COMMAND_TIMEOUT_S = 5.0  # load checks the profile and fits the DMP before it replies
 STATUS_TIMEOUT_S = 0.5  # /healthz
+OPEN_RETRY_S = 2.0
 LOG_TIMEOUT_S = 5.0
 
 
@@ -70,18 +71,38 @@ class CoreLink:
         self._z: zenoh.Session | None = None
         self._live: dict[str, tuple[LiveState, zenoh.Subscriber]] = {}
         self._live_lock = threading.Lock()
+        self._closed = threading.Event()
 
     def open(self) -> None:
+        """Open the Zenoh session; when that fails (client mode before the router is up), keep retrying
+        every OPEN_RETRY_S on a background thread: the API serves the database meanwhile."""
+        if not self._try_open(first=True):
+            threading.Thread(target=self._retry_open, name="genu-zenoh-open", daemon=True).start()
+
+    def _try_open(self, first: bool = False) -> bool:
         try:
-            self._z = zenoh.open(zenoh_config(self.settings))
-        except Exception as exc:  # e.g. client mode with no router: the API still serves the DB
-            log.warning("cannot open the Zenoh session (%s): the core is unreachable until restart", exc)
-            self._z = None
-            return
+            z = zenoh.open(zenoh_config(self.settings))
+        except Exception as exc:  # zenoh raises its own error types
+            if first:
+                log.warning("cannot open the Zenoh session (%s): retrying every %.0f s", exc, OPEN_RETRY_S)
+            return False
+        with self._live_lock:
+            if self._closed.is_set():
+                z.close()
+                return True
+            self._z = z
         for robot in self.settings.robot_ids:  # so the first page load already has a state to show
             self.live(robot)
+        return True
+
+    def _retry_open(self) -> None:
+        while not self._closed.wait(OPEN_RETRY_S):
+            if self._try_open():
+                log.warning("Zenoh session open")
+                return
 
     def close(self) -> None:
+        self._closed.set()
         with self._live_lock:
             for _, sub in self._live.values():
                 sub.undeclare()
