@@ -39,6 +39,7 @@ __all__ = [
     "forward_kinematics_table",
     "inverse_kinematics",
     "jacobian",
+    "joint_points",
     "lengths_and_jacobian",
     "lengths_and_jacobian_floats",
     "limb_normal_angles",
@@ -218,6 +219,19 @@ def check_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> None:
     q = inverse_kinematics(arr, geom)
     if q.min() < 1e-6:
         raise ValueError(f"pose has no inverse kinematics: limb {int(np.argmin(q)) + 1} has zero length")
+
+
+def joint_points(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> tuple[Array, Array]:
+    """The joint centres in {F} [m] of pose(s) y, each of shape (..., 4, 3) (sec. 2).
+
+    Returns (base, platform): base rows are A0, B0, C0, D0 (fixed); platform rows are A1, B1, C1, Om, so
+    limb i runs from base[i] to platform[i] and |platform[i] - base[i]| is q_i.
+    """
+    y = _as_poses(y)
+    r, _, _, _ = _limb_geometry(y, geom)
+    om = np.stack((y[..., 0], np.zeros_like(y[..., 0]), y[..., 1]), axis=-1)
+    platform = np.concatenate((om[..., None, :] + r, om[..., None, :]), axis=-2)
+    return np.broadcast_to(geom.base_points, platform.shape).copy(), platform
 
 
 def inverse_kinematics(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> Array:

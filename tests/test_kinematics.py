@@ -293,6 +293,22 @@ def test_prop_jacobian_is_derivative_of_ik(y):
 
 @PROPS
 @given(workspace)
+def test_prop_joint_points_span_the_ik_lengths(y):
+    base, platform = kin.joint_points(y)
+    assert_allclose(np.linalg.norm(platform - base, axis=-1), kin.inverse_kinematics(y), atol=1e-12, rtol=0)
+    assert_allclose(base, G.base_points, atol=0, rtol=0)
+    assert_allclose(platform[3], [y[0], 0.0, y[1]], atol=0, rtol=0)
+    # the mobile anchors lie on the platform plane, at their radii from Om (sec. 2.2)
+    n = np.array([math.sin(y[2]), 0.0, math.cos(y[2])])
+    assert_allclose((platform[:3] - platform[3]) @ n, 0.0, atol=1e-12)
+    assert_allclose(np.linalg.norm(platform[:3] - platform[3], axis=-1), [G.rm1, G.rm2, G.rm3], atol=1e-12)
+    table_base, table_platform = kin.joint_points(np.stack((y, T2)))
+    assert table_base.shape == table_platform.shape == (2, 4, 3)
+    assert_allclose(table_platform[0], platform, atol=0, rtol=0)
+
+
+@PROPS
+@given(workspace)
 def test_prop_ots_reciprocity(y):
     tw, cw = kin.tws(y), kin.constraint_wrenches(y)
     for o in (kin.ots(y), kin.ots_nullspace(y)):
