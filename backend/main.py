@@ -17,6 +17,7 @@ from backend.ingest import Ingestor
 from backend.migrate import upgrade_to_head
 from backend.rehearsal import Rehearsals
 from db.engine import make_engine, make_sessionmaker
+from web import dashboard
 
 API_PREFIX = "/api/v1"
 
@@ -50,4 +51,5 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     errors.install(app)
     app.include_router(health.router)
     app.include_router(api_router, prefix=API_PREFIX)
+    dashboard.mount(app)
     return app

@@ -1,0 +1,217 @@
+// #/patients/<id>: the patient's details, schedules with their sessions, and the trends over sessions
+// (range of motion, interaction force, evader use, tracking error) as a table and small plots.
+
+import * as api from "./api.js";
+import { DEG, dateTime, duration, h, num, showError } from "./dom.js";
+import { plotFigure } from "./plot.js";
+import { ENDED_STATES } from "./state.js";
+
+const SIDES = { left: "Left knee", right: "Right knee", both: "Both knees" };
+
+export async function render(view, page, id) {
+  const p = await api.get(`/patients/${id}`);
+  if (!page.alive) return;
+  const schedulesBody = h("tbody", null, h("tr", null, h("td.muted", { colSpan: 6 }, "Loading…")));
+  const trendsSection = h("section.card", { "aria-labelledby": "trends-title" }, h("h2#trends-title", null, "Trends"));
+  view.append(
+    h(
+      "div.columns",
+      null,
+      h(
+        "section.card.side",
+        { "aria-labelledby": "patient-title" },
+        h("h1#patient-title", null, `${p.code} · ${p.name}`),
+        h(
+          "dl.facts",
+          null,
+          h("dt", null, "Date of birth"),
+          h("dd", null, p.date_of_birth),
+          h("dt", null, "Affected"),
+          h("dd", null, SIDES[p.side] || p.side),
+          h("dt", null, "Status"),
+          h("dd", null, p.archived ? "archived" : "active"),
+          h("dt", null, "Notes"),
+          h("dd.notes", null, p.notes || "–"),
+        ),
+        h("p", null, h("a.button", { href: "#/schedule" }, "Plan a session")),
+      ),
+      h(
+        "section.card.grow",
+        { "aria-labelledby": "sched-title" },
+        h("h2#sched-title", null, "Schedules and sessions"),
+        h(
+          "div.scroll.short",
+          null,
+          h(
+            "table.list",
+            null,
+            h(
+              "thead",
+              null,
+              h(
+                "tr",
+                null,
+                ["Start", "Robot", "Profile", "Duration", "Status", "Sessions"].map((t) =>
+                  h("th", { scope: "col" }, t),
+                ),
+              ),
+            ),
+            schedulesBody,
+          ),
+        ),
+      ),
+    ),
+    trendsSection,
+  );
+  await Promise.all([
+    loadSchedules(page, id, schedulesBody).catch(showError),
+    loadTrends(page, id, trendsSection).catch((exc) => {
+      trendsSection.append(h("p.muted", null, `Trends unavailable: ${exc.detail || exc}`));
+      showError(exc);
+    }),
+  ]);
+}
+
+async function loadSchedules(page, id, body) {
+  const scheds = await api.get("/schedules", { patient_id: id, cancelled: true, limit: 500 });
+  const profileIds = [...new Set(scheds.data.map((s) => s.profile_id))];
+  const [profiles, sessions] = await Promise.all([
+    Promise.all(profileIds.map((pid) => api.get(`/profiles/${pid}`))),
+    Promise.all(scheds.data.map((s) => api.get("/sessions", { schedule_id: s.id, limit: 50 }))),
+  ]);
+  const names = new Map(profiles.map((pr) => [pr.id, `${pr.name} v${pr.version}`]));
+  if (!page.alive) return;
+  body.replaceChildren(
+    ...scheds.data.map((s, i) =>
+      h(
+        "tr",
+        { class: s.status === "cancelled" ? "archived" : "" },
+        h("td", null, dateTime(s.start)),
+        h("td", null, s.robot),
+        h("td", null, names.get(s.profile_id) || `profile ${s.profile_id}`),
+        h("td", null, duration(s.duration_s)),
+        h("td", null, s.status),
+        h("td", null, sessionLinks(sessions[i].data)),
+      ),
+    ),
+  );
+  if (!scheds.data.length) body.append(h("tr", null, h("td.muted", { colSpan: 6 }, "No schedule yet.")));
+}
+
+function sessionLinks(list) {
+  if (!list.length) return h("span.muted", null, "none");
+  return list.map((s) => {
+    const open = s.outcome === null && !ENDED_STATES.has(s.state);
+    return h(
+      "a.chip",
+      { href: open ? `#/live/${s.id}` : `#/sessions/${s.id}` },
+      `#${s.id} ${s.outcome || s.state}${open ? " (live)" : ""}`,
+    );
+  });
+}
+
+const mm = (v) => (v === null || v === undefined ? null : v * 1000);
+const deg = (v) => (v === null || v === undefined ? null : v * DEG);
+// Display unit per DOF: m -> mm, rad -> deg.
+const DOFS = [
+  ["xm", mm, "mm"],
+  ["zm", mm, "mm"],
+  ["θ", deg, "deg"],
+  ["ψ", deg, "deg"],
+];
+
+async function loadTrends(page, id, section) {
+  const t = await api.get(`/patients/${id}/trends`);
+  if (!page.alive) return;
+  const rows = t.sessions || [];
+  if (!rows.length) {
+    section.append(h("p.muted", null, "No completed session yet: trends appear after the first session."));
+    return;
+  }
+  const dof = (arr, k) => (arr ? DOFS[k][1](arr[k]) : null);
+  const group = (label, span) => h("th", { scope: "colgroup", colSpan: span }, label);
+  const sub = [
+    ...DOFS.map(([n, , u]) => `${n} [${u}]`),
+    "peak",
+    "mean",
+    "time [s]",
+    "entries",
+    ...DOFS.map(([n, , u]) => `${n} [${u}]`),
+  ];
+  const table = h(
+    "table#trends-table.list.numeric",
+    null,
+    h(
+      "thead",
+      null,
+      h(
+        "tr.groups",
+        null,
+        h("th", { scope: "col", rowSpan: 2 }, "Session"),
+        h("th", { scope: "col", rowSpan: 2 }, "Date"),
+        h("th", { scope: "col", rowSpan: 2 }, "Outcome"),
+        group("Range of motion", 4),
+        group("Force |F| [N]", 2),
+        group("Evader", 2),
+        group("Tracking error RMS", 4),
+      ),
+      h("tr", null, sub.map((c) => h("th", { scope: "col" }, c))),
+    ),
+    h(
+      "tbody",
+      null,
+      rows.map((r) =>
+        h(
+          "tr",
+          null,
+          h("td", null, h("a", { href: `#/sessions/${r.session_id}` }, `#${r.session_id}`)),
+          h("td", null, dateTime(r.started_at)),
+          h("td", null, r.outcome || "–"),
+          DOFS.map((_, k) => h("td", null, num(dof(r.rom_range, k), 1))),
+          h("td", null, num(r.force_peak_n, 1)),
+          h("td", null, num(r.force_mean_n, 1)),
+          h("td", null, num(r.evader_time_s, 1)),
+          h("td", null, r.evader_entries ?? "–"),
+          DOFS.map((_, k) => h("td", null, num(dof(r.tracking_rms, k), 2))),
+        ),
+      ),
+    ),
+  );
+  const x = rows.map((_, i) => i + 1);
+  const small = (title, series, columns) => {
+    const { fig, plot } = plotFigure(page, null, {
+      title,
+      xAxis: "number",
+      xLabel: "session",
+      series: series.map((label) => ({ label, marker: true })),
+    });
+    columns.forEach((col, i) => plot.set(i, x, col));
+    fig.classList.add("small");
+    return { fig, plot };
+  };
+  const plots = [
+    small(
+      "Range of motion [deg]",
+      ["θ", "ψ"],
+      [2, 3].map((k) => rows.map((r) => dof(r.rom_range, k))),
+    ),
+    small(
+      "Range of motion [mm]",
+      ["xm", "zm"],
+      [0, 1].map((k) => rows.map((r) => dof(r.rom_range, k))),
+    ),
+    small(
+      "Interaction force [N]",
+      ["peak", "mean"],
+      [rows.map((r) => r.force_peak_n), rows.map((r) => r.force_mean_n)],
+    ),
+    small("Evader", ["time [s]", "entries"], [rows.map((r) => r.evader_time_s), rows.map((r) => r.evader_entries)]),
+    small(
+      "Tracking RMS [mm, deg]",
+      DOFS.map(([n]) => n),
+      DOFS.map((_, k) => rows.map((r) => dof(r.tracking_rms, k))),
+    ),
+  ];
+  section.append(h("div.plots.five", null, plots.map((p) => p.fig)), h("div.scroll.short", null, table));
+  for (const p of plots) p.plot.draw();
+}

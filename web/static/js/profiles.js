@@ -1,0 +1,232 @@
+// #/profiles: the exercise profiles and the upload form; #/profiles/<id>: the preview of one profile (the
+// four DOF, the force reference, |det J_D| and Omega_min with the singular stretches shaded) and its
+// feasibility report.
+
+import * as api from "./api.js";
+import { DEG, dateTime, duration, field, h, num, option, readOnlyCard, showBanner } from "./dom.js";
+import { COLORS, plotFigure } from "./plot.js";
+import { canWrite, carryBanner, config } from "./state.js";
+
+export async function render(view, page) {
+  const body = h("tbody", null, h("tr", null, h("td.muted", { colSpan: 8 }, "Loading…")));
+  const list = h(
+    "section.card.grow",
+    { "aria-labelledby": "profiles-title" },
+    h("h1#profiles-title", null, "Exercise profiles"),
+    h(
+      "div.scroll",
+      null,
+      h(
+        "table#profile-list.list",
+        null,
+        h(
+          "thead",
+          null,
+          h(
+            "tr",
+            null,
+            ["Name", "Version", "Rows", "Duration", "Force", "Feasibility", "Patient", ""].map((t) =>
+              h("th", { scope: "col" }, t),
+            ),
+          ),
+        ),
+        body,
+      ),
+    ),
+  );
+  const patients = await api.get("/patients", { limit: 500 });
+  const codes = new Map(patients.data.map((p) => [p.id, p.code]));
+  const side = canWrite() ? uploadForm(patients.data) : readOnlyCard("Upload a profile", "upload profiles");
+  view.append(h("div.columns", null, list, side));
+  const res = await api.get("/profiles", { limit: 500 });
+  if (!page.alive) return;
+  const rows = [...res.data].sort((a, b) => b.id - a.id);
+  body.replaceChildren(
+    ...rows.map((p) =>
+      h(
+        "tr",
+        { dataset: { profileId: p.id } },
+        h("td", null, h("a", { href: `#/profiles/${p.id}` }, p.name)),
+        h("td", null, `v${p.version}`),
+        h("td", null, p.rows),
+        h("td", null, duration(p.duration_s)),
+        h("td", null, p.has_force ? "yes" : "no"),
+        h("td", null, p.feasibility.ok ? h("span.tag.ok", null, "ok") : h("span.tag.warn", null, "not feasible")),
+        h("td", null, p.patient_id === null ? "any" : codes.get(p.patient_id) || `#${p.patient_id}`),
+        h(
+          "td.actions",
+          null,
+          h("a.button.small", { href: `#/profiles/${p.id}` }, "Preview"),
+          h("a.button.small", { href: `#/rehearse/${p.id}` }, "Rehearse"),
+        ),
+      ),
+    ),
+  );
+  if (!rows.length) body.append(h("tr", null, h("td.muted", { colSpan: 8 }, "No profile yet: upload one.")));
+}
+
+function uploadForm(patients) {
+  const name = h("input#profile-name", { required: true, maxLength: 128, autocomplete: "off" });
+  const position = h("input#profile-position", { type: "file", required: true, accept: ".txt,.csv,.dat,text/*" });
+  const force = h("input#profile-force", { type: "file", accept: ".txt,.csv,.dat,text/*" });
+  const dt = h("input#profile-dt", {
+    type: "number",
+    value: "0.01",
+    min: "0.0001",
+    max: "1",
+    step: "any",
+    required: true,
+  });
+  const patient = h(
+    "select#profile-patient",
+    null,
+    option("", "any patient"),
+    patients.map((p) => option(p.id, `${p.code} · ${p.name}`)),
+  );
+  const submit = h("button#profile-submit.primary", { type: "submit" }, "Upload and check");
+  const form = h(
+    "form#profile-upload.card.side",
+    { "aria-labelledby": "upload-title" },
+    h("h2#upload-title", null, "Upload a profile"),
+    field("Name", name, "Uploading an existing name stores its next version"),
+    field("Position table", position, "xm zm θ ψ per row [m m rad rad]: lab text or CSV"),
+    field("Force table (optional)", force, "f_xm f_zm m_θ m_ψ [N N N·m N·m], same rows"),
+    field("Control period dt [s]", dt),
+    field("For patient (optional)", patient),
+    submit,
+  );
+  position.addEventListener("change", () => {
+    if (!name.value && position.files.length) name.value = position.files[0].name.replace(/\.[^.]+$/, "");
+  });
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const data = new FormData();
+    data.append("name", name.value.trim());
+    data.append("position", position.files[0]);
+    if (force.files.length) data.append("force", force.files[0]);
+    data.append("dt_s", dt.value);
+    if (patient.value) data.append("patient_id", patient.value);
+    submit.disabled = true;
+    submit.textContent = "Checking…";
+    try {
+      const p = await api.postForm("/profiles", data);
+      const f = p.feasibility;
+      if (f.ok) carryBanner("ok", `Uploaded ${p.name} v${p.version}: ${p.rows} rows, feasible.`);
+      else carryBanner("warn", `Uploaded ${p.name} v${p.version}, but it is NOT feasible:`, f.problems);
+      location.hash = `#/profiles/${p.id}`;
+    } catch (exc) {
+      showBanner("error", `Upload refused: ${exc.detail || exc}`);
+    } finally {
+      submit.disabled = false;
+      submit.textContent = "Upload and check";
+    }
+  });
+  return form;
+}
+
+/** [first, last] 1-based rows to [t_first, t_last] in s. */
+function rowRanges(rows, t) {
+  return rows.map(([a, b]) => [t[Math.max(0, a - 1)], t[Math.min(t.length - 1, b - 1)]]);
+}
+
+export async function renderPreview(view, page, id) {
+  const [p, d, cfg] = await Promise.all([api.get(`/profiles/${id}`), api.get(`/profiles/${id}/plot`), config()]);
+  if (!page.alive) return;
+  const omegaLim = cfg.omega_lim_deg;
+  const detLim = cfg.det_jd_lim;
+  const f = p.feasibility;
+  const shaded = rowRanges(d.singular_rows, d.t);
+  const report = h(
+    "div#feasibility",
+    { class: f.ok ? "report ok" : "report warn", role: "status" },
+    h("strong", null, f.ok ? "Feasible" : "Not feasible"),
+    f.ok
+      ? h("span", null, ": inside the robot's limits, no singular stretch.")
+      : h("ul", null, f.problems.map((t) => h("li", null, t))),
+  );
+  const facts = h(
+    "dl.facts",
+    null,
+    h("dt", null, "Rows"),
+    h("dd", null, `${p.rows} at dt ${p.dt_s} s`),
+    h("dt", null, "Duration"),
+    h("dd", null, `${duration(p.duration_s)} (${num(p.duration_s, 1)} s)`),
+    h("dt", null, "Force table"),
+    h("dd", null, p.has_force ? "yes" : "no"),
+    h("dt", null, "Min Ω_min"),
+    h("dd#omega-min-min", null, `${num(f.omega_min_deg, 2)} deg (limit ${omegaLim})`),
+    h("dt", null, "Min |det J_D|"),
+    h("dd", null, `${num(f.det_jd_min, 4)} (limit ${detLim})`),
+    h("dt", null, "Singular stretches"),
+    h("dd", null, String(d.singular_rows.length)),
+    h("dt", null, "Max speed"),
+    h(
+      "dd",
+      null,
+      `${num(f.max_speed[0], 3)}, ${num(f.max_speed[1], 3)} m/s; `,
+      `${num(f.max_speed[2] * DEG, 1)}, ${num(f.max_speed[3] * DEG, 1)} deg/s`,
+    ),
+    h("dt", null, "Uploaded"),
+    h("dd", null, dateTime(p.created_at)),
+  );
+  const dofs = [
+    ["xm", "xm", "mm", 1000],
+    ["zm", "zm", "mm", 1000],
+    ["theta", "θ", "deg", DEG],
+    ["psi", "ψ", "deg", DEG],
+  ].map(([k, sym, unit, scale], i) => {
+    const series = [{ label: sym, color: COLORS[i] }];
+    const fig = plotFigure(page, `plot-${k}`, { title: `${sym} [${unit}]`, series });
+    fig.plot.set(0, d.t, d[k].map((v) => v * scale));
+    return fig;
+  });
+  const force = plotFigure(page, "plot-force", {
+    title: "Force reference [N, N·m]",
+    series: ["f_xm", "f_zm", "m_θ", "m_ψ"].map((label) => ({ label })),
+    emptyText: "no force table: position only",
+  });
+  if (d.force) ["f_xm", "f_zm", "m_theta", "m_psi"].forEach((k, i) => force.plot.set(i, d.t, d.force[k]));
+  const det = plotFigure(page, "plot-det", {
+    title: "|det J_D|",
+    series: [{ label: "|det J_D|", color: "#2e7d32" }],
+    limits: [{ value: detLim, label: `${detLim}` }],
+    shadeLabel: "singular",
+  });
+  det.plot.set(0, d.t, d.det_jd.map((v) => Math.abs(v)));
+  det.plot.shade(shaded);
+  const omega = plotFigure(page, "plot-omega", {
+    title: "Ω_min [deg]",
+    series: [{ label: "Ω_min", color: "#7b3fa0" }],
+    limits: [{ value: omegaLim, label: `${omegaLim} deg limit` }],
+    shadeLabel: "singular stretch",
+  });
+  omega.plot.set(0, d.t, d.omega_min_deg);
+  omega.plot.shade(shaded);
+  omega.fig.classList.add("wide");
+  view.append(
+    h(
+      "div.columns",
+      null,
+      h(
+        "section.card.side",
+        { "aria-labelledby": "preview-title" },
+        h("h1#preview-title", null, `${p.name} v${p.version}`),
+        report,
+        facts,
+        h(
+          "p.buttons",
+          null,
+          h("a.button", { href: `#/rehearse/${p.id}` }, "Rehearse on the simulator"),
+          h("a.button", { href: "#/schedule" }, "Plan a session"),
+          h("a.button.quiet", { href: "#/profiles" }, "All profiles"),
+        ),
+      ),
+      h(
+        "section.card.grow",
+        { "aria-label": "Preview plots" },
+        h("div.plots.three", null, dofs.map((x) => x.fig), force.fig, det.fig, omega.fig),
+      ),
+    ),
+  );
+  for (const x of [...dofs, force, det, omega]) x.plot.draw();
+}
