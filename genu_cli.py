@@ -335,9 +335,27 @@ def _migrate(database_url: str) -> None:
         raise UsageError(f"cannot open the database {_redacted(database_url)}: {reason}") from None
 
 
+def _check_port_free(host: str, port: int) -> None:
+    """A taken port is the user's to fix (exit 2), found before the migrations run."""
+    import socket
+
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise UsageError(f"--host {host!r} is not an address of this machine: {exc.strerror}") from None
+    family, _, _, _, addr = infos[0]
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind(addr)
+        except OSError as exc:
+            raise UsageError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+
+
 def cmd_api(args: argparse.Namespace) -> int:
     if not 1 <= args.port <= 65535:
         raise UsageError(f"--port must be between 1 and 65535, got {args.port}")
+    _check_port_free(args.host, args.port)
     settings = _backend_settings()
     _migrate(settings.database_url)
     import uvicorn
@@ -345,7 +363,8 @@ def cmd_api(args: argparse.Namespace) -> int:
     from backend.main import create_app
 
     print(f"genu api: http://{args.host}:{args.port} on {_redacted(settings.database_url)}", flush=True)
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info")
+    # open live streams (the dashboard's SSE) would hold a shutdown forever: give them 3 s
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info", timeout_graceful_shutdown=3)
     return 0
 
 

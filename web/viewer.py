@@ -351,17 +351,19 @@ def serve(robot: str, host: str, port: int, zenoh_conf: zenoh.Config, stop: thre
         reason = str(exc).split("  at ")[0].rstrip("!. ")  # zenoh appends its Rust source location
         sys.stderr.write(f"genu viewer: cannot open the Zenoh session: {reason}.\n")
         return 2
-    # SIGTERM (a service manager's stop) ends the view like Ctrl-C; signals are the main thread's only
+    # SIGTERM (a service manager's stop) ends the view like Ctrl-C. Both are installed after the Zenoh
+    # session opened: its runtime takes SIGINT over, and Python's KeyboardInterrupt never comes.
     in_main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set()) if in_main else None
+    previous = {}
+    if in_main:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
     print(f"genu viewer: http://{host}:{viewer.port} robot {robot}", flush=True)
     try:
         while not stop.wait(0.5):
             pass
-    except KeyboardInterrupt:
-        pass
     finally:
         viewer.close()
-        if in_main:
-            signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler if handler is not None else signal.SIG_DFL)
     return 0

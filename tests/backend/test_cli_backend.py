@@ -115,3 +115,21 @@ def test_api_serves_and_the_cli_account_logs_in(tmp_path):
 @pytest.mark.parametrize("argv", [["admin"], ["admin", "create-user", "ana"]])
 def test_missing_arguments_are_usage_errors(tmp_path, argv):
     assert_usage_error(genu(*argv, env=environ(tmp_path, None)))
+
+
+def test_api_on_a_taken_port_is_a_usage_error(tmp_path):
+    import socket
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        res = subprocess.run(
+            [GENU, "api", "--port", str(port)],
+            env=environ(tmp_path, f"sqlite:///{tmp_path / 'g.db'}"),
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert_usage_error(res, f"127.0.0.1:{port}", "in use")
+    assert not (tmp_path / "g.db").exists()  # refused before touching the database
