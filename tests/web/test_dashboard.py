@@ -16,32 +16,20 @@ from pathlib import Path
 
 import httpx
 import pytest
+from playwright import sync_api
 
 from tests.backend.test_cli_backend import GENU, environ, genu
 from tests.test_service import free_port
+from tests.web.conftest import CHROMIUM_ARGS
 
-sync_api = pytest.importorskip("playwright.sync_api")
 expect = sync_api.expect
 
-CHROMIUM = Path("/usr/bin/chromium")
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 VIEWPORT = {"width": 1366, "height": 768}
 ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 ROBOT = "dashbot"
 USER, PASSWORD = "thera", "thera-password"
 START_TIMEOUT_S = 60.0
 T1_TABLE = "ref_cart_TRR15_CF1_VS1.txt"
-
-pytestmark = pytest.mark.skipif(not CHROMIUM.exists(), reason="no Chromium at /usr/bin/chromium")
 
 
 class Stack:
@@ -130,9 +118,9 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator:
+def browser(chromium: Path) -> Iterator:
     with sync_api.sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS)
+        b = p.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS)
         try:
             yield b
         finally:

@@ -22,6 +22,7 @@ from controlcore import wire
 from controlcore.dynamics import rotation
 from controlcore.service import zenoh_config
 from tests.test_service import free_port
+from tests.web.conftest import CHROMIUM_ARGS
 from web import scene
 from web.viewer import DRAW_PERIOD_S, WRENCH_SCALE_M_PER_N, Viewer, serve
 
@@ -32,16 +33,6 @@ POSES = {
     "T1 end": (0.0166, 0.7076, 0.150447, 0.316777),
     "T2": (0.0488, 0.7291, 0.0726, -0.024),
 }
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 
 
 def message(y, seq: int = 0, *, y_ref="same", wrench=(10.0, 0.0, 30.0, 0.0, 0.0, 0.0), progress=0.42) -> dict:
@@ -325,15 +316,14 @@ def test_serve_prints_the_url_serves_the_page_and_stops(capsys):
 # ------------------------------------------------------------------------------- a real browser
 
 
-def test_browser_shows_the_robot(viewer):
-    sync_api = pytest.importorskip("playwright.sync_api")
-    if not Path("/usr/bin/chromium").exists():
-        pytest.skip("no /usr/bin/chromium")
+def test_browser_shows_the_robot(viewer, chromium):
+    from playwright import sync_api
+
     y = POSES["T1 start"]
     viewer.update(message(y, y_ref=(y[0] + 0.02, y[1] + 0.04, y[2] - 0.06, y[3] + 0.2)))
     ARTIFACTS.mkdir(exist_ok=True)
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
+        browser = p.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(f"http://127.0.0.1:{viewer.port}/")
