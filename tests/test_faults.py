@@ -9,6 +9,7 @@ from __future__ import annotations
 import subprocess
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
@@ -17,17 +18,25 @@ from controlcore.sessionlog import read_log
 from tests.test_service import T1, Core
 
 
-@pytest.fixture
-def small_disk(tmp_path: Path) -> Iterator[Path]:
-    mnt = tmp_path / "logs"  # where tests.test_service.Core keeps its logs
-    mnt.mkdir()
-    res = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=160k", "tmpfs", str(mnt)], capture_output=True, text=True)
+@contextmanager
+def small_tmpfs(mnt: Path, size: str = "160k") -> Iterator[Path]:
+    """A real tmpfs of ``size`` mounted on ``mnt`` (created), unmounted afterwards; skips without root."""
+    mnt.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mnt)], capture_output=True, text=True
+    )
     if res.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {res.stderr.strip()}")
     try:
         yield mnt
     finally:
         subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    with small_tmpfs(tmp_path / "logs") as mnt:  # where tests.test_service.Core keeps its logs
+        yield mnt
 
 
 def test_a_full_disk_stops_the_session_safely_and_says_so(tmp_path, small_disk):
