@@ -23,6 +23,7 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+from _record import record
 
 REPO = Path(__file__).resolve().parents[1]
 GOAL_MS = 300.0
@@ -95,6 +96,17 @@ def main() -> int:
     print(f"  feasibility: ok={f['ok']} omega_min={f['omega_min_deg']:.3f} deg |det J_D|min={f['det_jd_min']:.4f}")
     print(f"  median {med:7.1f} ms   p99 {p99:7.1f} ms   max {t.max():7.1f} ms   goal <= {GOAL_MS:.0f} ms: "
           f"{'met' if p99 <= GOAL_MS else 'MISSED'}")  # fmt: skip
+    record(
+        "bench_backend",
+        f"POST /api/v1/profiles, T2 ({report['rows']} rows), SQLite",
+        "ms",
+        med,
+        p99,
+        goal=f"p99 <= {GOAL_MS:.0f} ms",
+        verdict="PASS" if p99 <= GOAL_MS else "MISS",
+        note=f"{len(t)} uploads after 1 warm-up, max {t.max():.1f} ms; feasibility ok={f['ok']} "
+        f"omega_min={f['omega_min_deg']:.3f} deg |det J_D|min={f['det_jd_min']:.4f}",
+    )
     return 0 if p99 <= GOAL_MS else 1
 
 

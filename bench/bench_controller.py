@@ -16,6 +16,7 @@ import os
 import time
 
 import numpy as np
+from _record import record
 
 from controlcore.controller import Controller, ControllerConfig
 from controlcore.experiment import run
@@ -61,10 +62,30 @@ def main() -> None:
                 else ""
             )
         )
+        has_goal = label == "all ticks"  # the goal is on every tick; the other two rows split them
+        record(
+            "bench_controller",
+            f"controller.tick over T1, {label}",
+            "us",
+            np.median(x),
+            np.percentile(x, 99),
+            goal="p99 <= 150 us" if has_goal else None,
+            verdict=("PASS" if np.percentile(x, 99) <= 150 else "MISS") if has_goal else None,
+            note=f"{x.size} ticks, max {x.max():.1f} us",
+        )
     factor = sim_s / trace.wall_s
     print(
         f"T1 simulated: {sim_s:.2f} s in {trace.wall_s:.2f} s wall = {factor:.1f}x real time   goal >= 50x "
         + ("PASS" if factor >= 50 else "MISS")
+    )
+    record(
+        "bench_controller",
+        "T1 simulated: speed",
+        "x real time",
+        factor,
+        goal=">= 50x",
+        verdict="PASS" if factor >= 50 else "MISS",
+        note=f"{sim_s:.2f} s simulated in {trace.wall_s:.2f} s wall",
     )
 
 

@@ -41,6 +41,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from _record import record  # noqa: E402
+
 from controlcore.dmp import DMP as GenuDMP  # noqa: E402
 from controlcore.dmp import design_msd  # noqa: E402
 from controlcore.profiles import lab_table  # noqa: E402
@@ -197,9 +199,11 @@ def main() -> None:
     )
     print(f"{'':<{w}} {'':>7} {'':>6} {'':>7} {'':>7} {'':>5} | {'[mm]':>6} {'[mm]':>6} {'[mrad]':>6} {'[mrad]':>6}")
     print("-" * (w + 65))
+    rms_of: list[np.ndarray] = []
     for res in results:
         med, p99 = np.median(res.ns) / 1e3, np.percentile(res.ns, 99) / 1e3
         rms = np.sqrt(np.mean((res.traj - demo) ** 2, axis=0)) * 1e3  # m -> mm, rad -> mrad
+        rms_of.append(rms)
         print(
             f"{res.name:<{w}} {res.weights:>7} {res.ns.size:>6} {med:>7.2f} {p99:>7.2f} {res.fit_s:>5.2f} |"
             + "".join(f" {v:>6.3f}" for v in rms)
@@ -214,6 +218,38 @@ def main() -> None:
         f"goal: genu median <= {GOAL_RATIO:g}x theirs  ({g_med / 1e3:.2f} µs vs "
         f"{GOAL_RATIO * m_med / 1e3:.2f} µs)  {verdict}"
     )
+
+    genu_res, same, default = results
+    peer = f"movement_primitives DMP.step(y, yd) ({step_fn})"
+    steps = f"{RUNS} runs x {rows - 1} steps each, genu at {n_basis} weights/DOF"
+    for res, goal in ((same, f"median <= {GOAL_RATIO:g}x the peer's"), (default, None)):
+        record(
+            "bench_dmp",
+            f"DMP.step over T1, the peer at {res.weights} weights/DOF",
+            "us",
+            np.median(genu_res.ns) / 1e3,
+            np.percentile(genu_res.ns, 99) / 1e3,
+            goal=goal,
+            verdict=verdict if goal else None,
+            peer=f"{peer}, {res.weights} weights/DOF",
+            peer_median=np.median(res.ns) / 1e3,
+            peer_p99=np.percentile(res.ns, 99) / 1e3,
+            note=f"{steps}; fit {genu_res.fit_s:.2f} s vs {res.fit_s:.2f} s",
+        )
+    record(
+        "bench_dmp",
+        f"DMP.step genu / peer, {n_basis} weights/DOF both",
+        "x",
+        ratio,
+        g_p99 / m_p99,
+        goal=f"median <= {GOAL_RATIO:g}x",
+        verdict=verdict,
+    )
+    peer_same = f"{peer}, {same.weights} weights/DOF"
+    record("bench_dmp", "fit to T1", "s", genu_res.fit_s, peer=peer_same, peer_median=same.fit_s)
+    dofs = (("xm", "mm"), ("zm", "mm"), ("theta", "mrad"), ("psi", "mrad"))
+    for (dof, unit), g, m in zip(dofs, rms_of[0], rms_of[1], strict=True):
+        record("bench_dmp", f"RMS error vs the demonstration, {dof}", unit, g, peer=peer_same, peer_median=m)
 
 
 if __name__ == "__main__":

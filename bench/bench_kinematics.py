@@ -20,6 +20,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from _record import record  # noqa: E402
+
 from controlcore import kinematics as kin  # noqa: E402
 
 
@@ -41,10 +43,20 @@ def time_calls(calls: list[Callable[[], object]], warmup: int = 50) -> np.ndarra
     return out
 
 
-def row(name: str, ns: np.ndarray, goal: float, unit: str) -> str:
+def row(name: str, ns: np.ndarray, goal: float, unit: str, note: str | None = None) -> str:
     scale = {"us": 1e3, "ms": 1e6}[unit]
     med, p99 = np.median(ns) / scale, np.percentile(ns, 99) / scale
     verdict = "PASS" if med <= goal else "MISS"
+    record(
+        "bench_kinematics",
+        name,
+        unit,
+        med,
+        p99,
+        goal=f"median <= {goal:g} {unit}",
+        verdict=verdict,
+        note=f"{len(ns)} calls" + (f"; {note}" if note else ""),
+    )
     return f"{name:<50} {len(ns):>7} {med:>10.2f} {p99:>10.2f} {'<= ' + f'{goal:g}':>8} {unit:<3} {verdict}"
 
 
@@ -80,9 +92,10 @@ def main() -> None:
     )
     print(f"{'benchmark':<50} {'calls':>7} {'median':>10} {'p99':>10} {'goal':>8}")
     print(row("(a) evaluate_pose, one pose", a, 20, "us"))
-    print(row(f"(b) forward_kinematics, T1 walk ({len(walk)} rows x3)", b, 50, "us"))
+    newton = f"Newton iterations per row: mean {iters.mean():.2f}, max {iters.max()}"
+    print(row(f"(b) forward_kinematics, T1 walk ({len(walk)} rows x3)", b, 50, "us", note=newton))
     print(row(f"(c) all indices, T2 table ({len(t2)} rows)", c, 50, "ms"))
-    print(f"    (b) Newton iterations per row: mean {iters.mean():.2f}, max {iters.max()}")
+    print(f"    (b) {newton}")
 
 
 if __name__ == "__main__":

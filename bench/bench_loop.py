@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import zenoh
+from _record import record
 
 from controlcore.profiles import lab_table
 from controlcore.service import zenoh_config
@@ -109,7 +110,13 @@ def main() -> None:
         z.close()
     finally:
         core.terminate()
-        core.wait(timeout=10)
+        try:
+            core.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            # seen on a loaded machine: the figures are measured by now, so end the core rather than the bench
+            core.kill()
+            core.wait()
+            print("genu core did not stop within 10 s of SIGTERM: killed", file=sys.stderr, flush=True)
         shutil.rmtree(logs, ignore_errors=True)
     seq, jitter, period, latency = data[:, 0], data[:, 1], data[:, 2], data[:, 3] / 1e6
     expected = int(seq[-1] - seq[0]) + 1
@@ -129,10 +136,46 @@ def main() -> None:
     )
     print(f"  publish -> receive (second process)  median {np.median(latency):.3f} ms  p99 {p(latency, 99):.3f} ms")
     base = bare_loop(args.baseline_s)
+    base_missed = int((base // 10).sum())
     print(
         f"baseline, an empty Python loop on the same deadlines for {args.baseline_s:.0f} s: jitter median "
         f"{np.median(base):.3f} ms, p99 {p(base, 99):.3f} ms, max {base.max():.3f} ms, "
-        f"missed {int((base // 10).sum())}"
+        f"missed {base_missed}"
+    )
+    baseline = f"empty Python loop on the same deadlines ({args.baseline_s:.0f} s)"
+    record(
+        "bench_loop",
+        "loop jitter (tick start - deadline)",
+        "ms",
+        np.median(jitter),
+        p(jitter, 99),
+        goal="p99 <= 1 ms",
+        verdict="PASS" if p(jitter, 99) <= 1.0 else "MISS",
+        peer=baseline,
+        peer_median=np.median(base),
+        peer_p99=p(base, 99),
+        note=f"{seconds:.0f} s; max {jitter.max():.3f} ms, baseline max {base.max():.3f} ms",
+    )
+    record(
+        "bench_loop",
+        "missed ticks",
+        "ticks",
+        loop["missed"],
+        goal="0 missed ticks",
+        verdict="PASS" if loop["missed"] == 0 else "MISS",
+        peer=baseline,
+        peer_median=base_missed,
+        note=f"over {seconds:.0f} s (the baseline over {args.baseline_s:.0f} s); overruns {loop['overruns']}, "
+        f"dropped telemetry {loop['dropped_telemetry']}",
+    )
+    record("bench_loop", "loop period", "ms", np.median(period), p(period, 99), note=f"p1 {p(period, 1):.3f} ms")
+    record(
+        "bench_loop",
+        "publish -> receive (second process)",
+        "ms",
+        np.median(latency),
+        p(latency, 99),
+        note=f"received by the subscriber {received} of {expected} ticks",
     )
 
 

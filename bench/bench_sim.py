@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from _record import record
 
 from controlcore.pdg import PDGController
 from controlcore.profiles import lab_table
@@ -36,13 +37,16 @@ def main() -> None:
     print(f"{'benchmark':48s} {'median':>10s} {'p99':>10s}")
     med, p99 = per_call_us(lambda: plant.step(tau, w), 5000)
     print(f"{'plant step (1 ms)':48s} {med:8.1f}us {p99:8.1f}us")
+    record("bench_sim", "plant step (1 ms)", "us", med, p99)
     med, p99 = per_call_us(lambda: robot.advance(0.01), 1000)
     print(f"{'SimRobot.advance(10 ms) = 10 plant steps':48s} {med:8.1f}us {p99:8.1f}us")
+    record("bench_sim", "SimRobot.advance(10 ms) = 10 plant steps", "us", med, p99)
     pdg = PDGController()
     q, y = robot.read_positions(), robot.read_pose().y
     pdg.reset(q)
     med, p99 = per_call_us(lambda: pdg.command(q, np.zeros(4), q, y), 5000)
     print(f"{'PD+G command':48s} {med:8.1f}us {p99:8.1f}us")
+    record("bench_sim", "PD+G command", "us", med, p99)
 
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
     t0 = time.perf_counter()
@@ -50,6 +54,13 @@ def main() -> None:
     wall = time.perf_counter() - t0
     sim_s = n * 0.01
     print(f"T1 under PD+G: {n} ticks ({sim_s:.2f} s simulated) in {wall:.2f} s wall = {sim_s / wall:.1f}x real time")
+    record(
+        "bench_sim",
+        "T1 under PD+G: speed",
+        "x real time",
+        sim_s / wall,
+        note=f"{n} ticks ({sim_s:.2f} s simulated) in {wall:.2f} s wall",
+    )
 
 
 if __name__ == "__main__":
