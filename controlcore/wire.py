@@ -172,8 +172,10 @@ def reply(ok: bool, state: str, reason: str | None = None, **extra: Any) -> dict
 
 
 def log_line(msg: dict, seq: int) -> str:
-    """One CSV line of the session log from a state message (LOG_COLUMNS order, %.9g floats)."""
-    vals: list[Any] = [seq, msg["t_s"], msg["state"], msg["progress"]]
+    """One CSV line of the session log from a state message (LOG_COLUMNS order, %.9g floats; t_s with
+    fixed microseconds, since a core's clock counts from its host's boot and %.9g would blur the tick
+    period after a few days)."""
+    vals: list[Any] = [seq, f"{msg['t_s']:.6f}", msg["state"], msg["progress"]]
     vals += msg["y_ref"] or [math.nan] * 4
     vals += msg["y"]
     vals += msg["q_ref"] or [math.nan] * 4
