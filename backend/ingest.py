@@ -24,6 +24,7 @@ class Ingestor:
         self._sessionmaker = sessionmaker
         self._link = link
         self._interval = interval_s
+        self._lost_since: dict[int, float] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="genu-ingest", daemon=True)
 
@@ -37,7 +38,7 @@ class Ingestor:
     def _run(self) -> None:
         while not self._stop.is_set():
             try:
-                ingest_once(self._sessionmaker, self._link)
+                ingest_once(self._sessionmaker, self._link, self._lost_since)
             except Exception as exc:  # a core or database hiccup: try again next pass
                 log.warning("session log ingestion: %s", exc)
             self._stop.wait(self._interval)

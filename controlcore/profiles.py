@@ -66,7 +66,13 @@ def parse_table(
 
     With ``dt_s``, a time column in the header must advance by dt_s (to 1 µs) from row to row.
     """
-    lines = [(i + 1, ln) for i, ln in enumerate(io.StringIO(text)) if ln.strip() and not ln.lstrip().startswith("#")]
+    # Universal newlines: a CR-only file (old Mac, some spreadsheets) has as many rows as an editor shows,
+    # as read_table's text mode already gave; uploads and inline tables arrive as untranslated text.
+    lines = [
+        (i + 1, ln)
+        for i, ln in enumerate(io.StringIO(text, newline=None))
+        if ln.strip() and not ln.lstrip().startswith("#")
+    ]
     if not lines:
         raise TableError(f"{name} is empty")
     first = lines[0][1]
@@ -121,7 +127,7 @@ def read_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS, dt_s: 
     try:
         if p.stat().st_size > MAX_TABLE_BYTES:
             raise TableError(f"{p.name} is larger than {MAX_TABLE_BYTES // (1024 * 1024)} MB")
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")  # the byte-order mark spreadsheets put before "CSV UTF-8"
     except FileNotFoundError:
         raise TableError(f"no such file: {p}") from None
     except IsADirectoryError:

@@ -152,8 +152,9 @@ class Schedule(Base):
 
 class Session(Base):
     """One run of a schedule on its robot. ``session_key`` is the core's session id (``s<id>-<schedule>``);
-    ``state`` is the core's last reported state; ``outcome`` (the final state: finished, stopped or faulted)
-    is set once the core's session log is complete and stored in ``SessionTick`` rows (``ticks_stored``)."""
+    ``state`` is the core's last reported state; ``outcome`` (the final state: finished, stopped or faulted,
+    or interrupted when the core lost the session) is set once the core's session log is stored in
+    ``SessionTick`` rows (``ticks_stored``), completely or as far as it goes (``record_complete``)."""
 
     __tablename__ = "sessions"
 
@@ -168,6 +169,10 @@ class Session(Base):
     ended_at: Mapped[datetime | None]
     ticks_stored: Mapped[int] = mapped_column(Integer, default=0)
     created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    # None while the session runs; True once every tick of a closed log is stored; False when the log
+    # can never be completed (the core restarted, or could not write it), with the reason in record_note
+    record_complete: Mapped[bool | None]
+    record_note: Mapped[str | None] = mapped_column(Text)
 
 
 class SessionTick(Base):

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, defer
 
 from backend import feasibility as feas
 from backend.crud import audit
@@ -18,6 +18,11 @@ from backend.crud.errors import Conflict, Invalid, NotFound
 from db.models import Patient, Profile, User
 
 VERSION_RETRIES = 3
+# A profile's description leaves its tables in the database: rows x 4 float64 each (150 KB for the lab's T1),
+# which neither the list nor the description shows, and which PostgreSQL sends as hex text: loading them
+# made GET /profiles of 20 T1 profiles about 20 ms of server time on PostgreSQL, against 3 ms without.
+_NO_TABLES = (defer(Profile.position), defer(Profile.force))
+_HAS_FORCE = Profile.force.is_not(None).label("has_force")
 
 
 def get_profile(session: Session, profile_id: int) -> Profile:
@@ -27,18 +32,26 @@ def get_profile(session: Session, profile_id: int) -> Profile:
     return profile
 
 
+def describe_profile(session: Session, profile_id: int) -> tuple[Profile, bool]:
+    """The profile without its tables, and whether it has a force table."""
+    row = session.execute(select(Profile, _HAS_FORCE).options(*_NO_TABLES).where(Profile.id == profile_id)).first()
+    if row is None:
+        raise NotFound("profile", profile_id)
+    return row[0], row[1]
+
+
 def list_profiles(
     session: Session, name: str | None, patient_id: int | None, skip: int, limit: int
-) -> tuple[list[Profile], int]:
-    """Ordered by name, then version."""
+) -> tuple[list[tuple[Profile, bool]], int]:
+    """Ordered by name, then version: each profile without its tables, and whether it has a force table."""
     q = select(Profile)
     if name is not None:
         q = q.where(Profile.name == name)
     if patient_id is not None:
         q = q.where(Profile.patient_id == patient_id)
     count = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = session.scalars(q.order_by(Profile.name, Profile.version).offset(skip).limit(limit)).all()
-    return list(rows), count
+    q = q.add_columns(_HAS_FORCE).options(*_NO_TABLES).order_by(Profile.name, Profile.version)
+    return [(p, has_force) for p, has_force in session.execute(q.offset(skip).limit(limit))], count
 
 
 def snapshot(p: Profile) -> dict[str, Any]:

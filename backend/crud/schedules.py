@@ -1,22 +1,38 @@
 """Schedules: booked, changed and cancelled (never deleted); two live schedules of one robot never overlap
-on [start, end + SETUP_MARGIN)."""
+on [start, end + SETUP_MARGIN). A run at ``speed_scale`` s plays the profile's tables resampled in time
+(``resample``): round((N - 1) / s) + 1 rows at the same dt, which is what ``duration_s`` counts."""
 
 from __future__ import annotations
 
 from datetime import datetime, timedelta
 from typing import Any
 
+import numpy as np
 from sqlalchemy import func, select, text
 from sqlalchemy.orm import Session
 
 from backend.crud import audit
 from backend.crud.errors import Conflict, Invalid, NotFound
-from backend.crud.profiles import duration_s
 from db.base import utcnow
 from db.models import Patient, Profile, Schedule, User
+from db.models import Session as RunSession
 
 SETUP_MARGIN = timedelta(minutes=5)
 FIELDS = ("patient_id", "profile_id", "robot", "start", "end", "duration_s", "params", "status", "cancelled_at")
+
+
+def run_rows(rows: int, speed_scale: float) -> int:
+    """Rows of a run at ``speed_scale`` of a table of ``rows`` rows (same dt): it lasts duration / s."""
+    return round((rows - 1) / speed_scale) + 1
+
+
+def resample(table: np.ndarray, speed_scale: float) -> np.ndarray:
+    """``table`` (rows x columns, one row per dt) played at ``speed_scale``: run_rows rows at the same dt,
+    linearly interpolated per column; the first and last rows are kept exactly (the run starts and ends
+    at the profile's poses)."""
+    n = len(table)
+    at = np.linspace(0.0, n - 1.0, run_rows(n, speed_scale))
+    return np.column_stack([np.interp(at, np.arange(n), table[:, c]) for c in range(table.shape[1])])
 
 
 def get_schedule(session: Session, schedule_id: int) -> Schedule:
@@ -72,12 +88,25 @@ def _profile_for(session: Session, patient_id: int, profile_id: int) -> Profile:
 
 
 def _place(session: Session, s: Schedule, profile: Profile) -> None:
-    """Set end/blocked_until from the profile and speed_scale, then refuse (409) an overlap on the robot."""
-    s.duration_s = duration_s(profile) / float(s.params["speed_scale"])
-    s.end = s.start + timedelta(seconds=s.duration_s)
-    s.blocked_until = s.end + SETUP_MARGIN
-    if session.get_bind().dialect.name == "postgresql":  # serialise bookings of one robot
+    """Set end/blocked_until from the profile and speed_scale, then refuse (409) an overlap on the robot.
+
+    The overlap check and the caller's write must be one serialised step, or two simultaneous bookings
+    both see a free robot: PostgreSQL takes an advisory lock per robot; SQLite (whose driver otherwise
+    begins the transaction only at the INSERT, after the check) takes the database's write lock now with
+    BEGIN IMMEDIATE. Both are held until the caller's commit or rollback.
+    """
+    s.duration_s = (run_rows(profile.rows, float(s.params["speed_scale"])) - 1) * profile.dt_s
+    try:
+        s.end = s.start + timedelta(seconds=s.duration_s)
+        s.blocked_until = s.end + SETUP_MARGIN
+    except OverflowError:  # a start in the last minutes of year 9999 (it was a 500)
+        raise Invalid("start", f"start: the run and its setup would end after year {datetime.max.year}") from None
+    dialect = session.get_bind().dialect.name
+    if dialect == "postgresql":
         session.execute(text("SELECT pg_advisory_xact_lock(hashtext(:robot))"), {"robot": s.robot})
+    elif dialect == "sqlite":
+        with session.no_autoflush:  # a flush first would open a deferred transaction, and BEGIN would fail
+            session.execute(text("BEGIN IMMEDIATE"))
     q = select(Schedule).where(
         Schedule.robot == s.robot,
         Schedule.status == "scheduled",
@@ -137,10 +166,14 @@ def update_schedule(session: Session, actor: User, schedule_id: int, changes: di
 
 
 def cancel_schedule(session: Session, actor: User, schedule_id: int) -> Schedule:
-    """Cancel (idempotent: cancelling a cancelled schedule changes and records nothing)."""
+    """Cancel (idempotent: cancelling a cancelled schedule changes and records nothing). A schedule that has
+    been started as a session is refused (409 naming the session): its run is recorded against it."""
     s = get_schedule(session, schedule_id)
     if s.status == "cancelled":
         return s
+    run = session.scalar(select(RunSession.id).where(RunSession.schedule_id == s.id).order_by(RunSession.id))
+    if run is not None:
+        raise Conflict("session", f"schedule {s.id} has been started as session {run}, it cannot be cancelled")
     before = audit.snapshot(s, FIELDS)
     s.status = "cancelled"
     s.cancelled_at = s.updated_at = utcnow()

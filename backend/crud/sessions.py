@@ -3,6 +3,7 @@ and the ingestion of the core's session log into ``session_ticks``."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from sqlalchemy import func, select, update
@@ -10,9 +11,9 @@ from sqlalchemy.orm import Session as DbSession
 
 from backend.core_link import CoreLink
 from backend.crud import audit
-from backend.crud.errors import Conflict, Invalid, NotFound
+from backend.crud.errors import Conflict, NotFound
 from backend.crud.profiles import table
-from backend.crud.schedules import get_schedule
+from backend.crud.schedules import get_schedule, resample
 from db.base import utcnow
 from db.models import Profile, Session, SessionTick, User
 
@@ -44,14 +45,14 @@ def list_sessions(db: DbSession, schedule_id: int | None, skip: int, limit: int)
 
 
 def load_request(profile: Profile, params: dict[str, Any], key: str) -> dict[str, Any]:
-    """The core's ``load`` payload. ``speed_scale`` is not a controller setting: only 1.0 is accepted."""
-    if float(params.get("speed_scale", 1.0)) != 1.0:
-        raise Invalid("params.speed_scale", "params.speed_scale: not supported by the core yet")
+    """The core's ``load`` payload. ``speed_scale`` is not a controller setting: the tables are resampled
+    in time here (``schedules.resample``): the core plays them at its own dt, for duration / speed_scale."""
+    speed = float(params.get("speed_scale", 1.0))
     core_params = {"gain_adm": list(params["gain_adm"])} if "gain_adm" in params else {}
     return {
         "session": key,
-        "profile": table(profile, "position").tolist(),
-        "force": None if profile.force is None else table(profile, "force").tolist(),
+        "profile": resample(table(profile, "position"), speed).tolist(),
+        "force": None if profile.force is None else resample(table(profile, "force"), speed).tolist(),
         "dt_s": profile.dt_s,
         "params": core_params,
     }
@@ -168,6 +169,7 @@ def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = 
                 s.fault = final.get("fault")
             s.state = s.outcome = last_state
             s.ended_at = utcnow()
+            s.record_complete = True
             more = False
         db.commit()
     except Exception:
@@ -176,8 +178,13 @@ def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = 
     return more
 
 
-def ingest_once(sessionmaker: Any, link: CoreLink) -> None:
-    """One pass over every incomplete session (a core that does not answer is tried again next pass)."""
+def ingest_once(sessionmaker: Any, link: CoreLink, lost_since: dict[int, float] | None = None) -> None:
+    """One pass over every incomplete session (a core that does not answer is tried again next pass).
+
+    ``lost_since`` (kept by the caller between passes) holds since when a session's log has been seen
+    cut short: the core is no longer on it, or has ended it, and its log has no end line (a restart, a
+    full disk). After LOST_GRACE_S the session is closed as incomplete, with the reason."""
+    lost_since = {} if lost_since is None else lost_since
     with sessionmaker() as db:
         todo = incomplete(db)
     for session_id, robot, key in todo:
@@ -185,11 +192,52 @@ def ingest_once(sessionmaker: Any, link: CoreLink) -> None:
             with sessionmaker() as db:
                 stored = get_session(db, session_id).ticks_stored
                 page = link.fetch_log_page(robot, key, stored)
-                if not page.get("ok"):
-                    break
-                final = None
-                if page.get("complete"):  # the log is closed: the core's state is the session's outcome
-                    st = link.command(robot, "status", timeout=1.0)
-                    final = st if st.get("session") == key else None
-                if not store_page(db, session_id, page, final):
-                    break
+                if page.get("ok"):
+                    final = None
+                    if page.get("complete"):  # the log is closed: the core's state is the session's outcome
+                        st = link.command(robot, "status", timeout=1.0)
+                        final = st if st.get("session") == key else None
+                    if store_page(db, session_id, page, final):
+                        continue
+                    if page.get("complete"):
+                        lost_since.pop(session_id, None)
+                        break
+                _check_lost(db, link, session_id, robot, key, page, lost_since)
+            break
+
+
+ENDED = ("finished", "stopped", "faulted")
+LOST_GRACE_S = 3.0  # a normal end writes the log's end line within a tick; this is far beyond it
+
+
+def _check_lost(
+    db: DbSession, link: CoreLink, session_id: int, robot: str, key: str, page: dict, lost_since: dict[int, float]
+) -> None:
+    st = link.command(robot, "status", timeout=1.0)
+    on_it = st.get("session") == key
+    if on_it and st.get("state") not in ENDED:
+        lost_since.pop(session_id, None)  # still running: its log grows
+        return
+    first = lost_since.setdefault(session_id, time.monotonic())
+    if time.monotonic() - first < LOST_GRACE_S:
+        return
+    lost_since.pop(session_id, None)
+    s = get_session(db, session_id)
+    where = (
+        f"the core's log ends at tick {s.ticks_stored} without its end line"
+        if page.get("ok")
+        else f"the core has no log of it ({page.get('reason')})"
+    )
+    if on_it:
+        s.outcome = s.state = st["state"]
+        s.fault = st.get("fault") or s.fault
+        s.record_note = f"record incomplete: {where}" + (f": {s.fault}" if s.fault else "")
+    else:
+        s.outcome = s.state = "interrupted"
+        s.record_note = (
+            f"record incomplete: the core of robot {robot!r} is no longer on this session (it restarted or "
+            f"moved on); {where}"
+        )
+    s.record_complete = False
+    s.ended_at = utcnow()
+    db.commit()

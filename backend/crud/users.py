@@ -83,6 +83,15 @@ def login(session: Session, name: str, password: str, ttl_s: int) -> tuple[str, 
     return token, row
 
 
+def logout(session: Session, user: User, token: str) -> None:
+    """Revoke ``token`` (deleting its row). Audited as ``logout``."""
+    session.execute(
+        delete(ApiToken).where(ApiToken.token_hash == security.token_digest(token), ApiToken.user_id == user.id)
+    )
+    audit.record(session, user, "logout", "user", user.id, None, None)
+    session.commit()
+
+
 def user_for_token(session: Session, token: str) -> User | None:
     """The active user holding this unexpired token, else None."""
     row = session.scalar(select(ApiToken).where(ApiToken.token_hash == security.token_digest(token)))

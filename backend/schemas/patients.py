@@ -8,6 +8,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, computed_field, field_validator
 
 from backend.schemas.common import not_null
+from backend.schemas.sessions import SessionSummary
 
 Side = Literal["left", "right", "both"]
 EARLIEST_BIRTH = date(1900, 1, 1)
@@ -75,3 +76,14 @@ class PatientPublic(BaseModel):
 class PatientsPublic(BaseModel):
     data: list[PatientPublic]
     count: int = Field(description="matches in total (before skip/limit)")
+
+
+class TrendSession(SessionSummary):
+    started_at: datetime
+
+
+class PatientTrends(BaseModel):
+    """The patient's sessions, oldest first, each with its summary."""
+
+    patient_id: int
+    sessions: list[TrendSession]

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from backend.schemas.common import not_null
+from backend.schemas.common import Id, UtcDatetime, not_null
 from db.base import utcnow
 
 Gain = Annotated[float, Field(gt=0.0, le=0.1)]
@@ -20,17 +20,17 @@ class ScheduleParams(BaseModel):
 
 
 def _not_past(v: datetime | None) -> datetime | None:
-    """Refuse a time in the past; return it in UTC."""
+    """Refuse a time in the past (``v`` is in UTC already)."""
     if v is not None and v < utcnow():
         raise ValueError("must not be in the past")
-    return v.astimezone(UTC) if v is not None else None
+    return v
 
 
 class ScheduleCreate(BaseModel):
-    patient_id: int
-    profile_id: int
+    patient_id: Id
+    profile_id: Id
     robot: str = Robot
-    start: AwareDatetime = Field(description="ISO 8601 with an offset, not in the past")
+    start: UtcDatetime = Field(description="ISO 8601 with an offset, not in the past")
     params: ScheduleParams
 
     @field_validator("start")
@@ -43,7 +43,7 @@ class ScheduleUpdate(BaseModel):
     """Only the fields sent are changed (patient and profile are fixed: book a new schedule instead)."""
 
     robot: str | None = Field(default=None, min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$")
-    start: AwareDatetime | None = None
+    start: UtcDatetime | None = None
     params: ScheduleParams | None = None
 
     @field_validator("robot", "start", "params")
@@ -66,7 +66,7 @@ class SchedulePublic(BaseModel):
     robot: str
     start: datetime
     end: datetime
-    duration_s: float = Field(description="the profile's duration / speed_scale")
+    duration_s: float = Field(description="the run: round((rows - 1) / speed_scale) steps of the profile's dt_s")
     params: dict[str, Any]
     status: Literal["scheduled", "cancelled"]
     created_by: int | None

@@ -163,3 +163,16 @@ def new_patient(therapist: httpx.Client, **over) -> dict:
     r = therapist.post("/patients", json=body)
     assert r.status_code == 201, r.text
     return r.json()
+
+
+@pytest.fixture(scope="module")
+def server_db(server) -> Iterator:
+    """A SQLAlchemy sessionmaker on the running server's database, for rows the API cannot make (a
+    session's stored ticks without a core)."""
+    from db.engine import make_engine, make_sessionmaker
+
+    engine = make_engine(server.database_url)
+    try:
+        yield make_sessionmaker(engine)
+    finally:
+        engine.dispose()

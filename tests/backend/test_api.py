@@ -157,3 +157,76 @@ def test_rejected_writes_leave_no_audit_entry(admin, therapist):
     therapist.post("/patients", json={"code": p["code"], "name": "B", "date_of_birth": "1980-01-01", "side": "right"})
     therapist.patch(f"/patients/{p['id']}", json={"side": "middle"})
     assert admin.get("/audit").json()["count"] == before + 1
+
+
+def test_logout_revokes_only_the_token_sent(server, admin):
+    name = unique("leaving")
+    r = admin.post("/users", json={"name": name, "role": "viewer", "password": "long-enough"})
+    assert r.status_code == 201, r.text
+    user_id = r.json()["id"]
+    with client_for(server, name, "long-enough") as c, client_for(server, name, "long-enough") as other:
+        assert c.get("/auth/me").status_code == 200
+        r = c.post("/auth/logout")
+        assert r.status_code == 204 and r.content == b""
+        r = c.get("/auth/me")
+        assert r.status_code == 401 and r.json()["detail"].startswith("token:")
+        assert c.post("/auth/logout").status_code == 401  # already revoked
+        assert other.get("/auth/me").json()["name"] == name  # the account's other token stays valid
+    assert httpx.post(f"{server.url}/api/v1/auth/logout").status_code == 401
+    entries = admin.get("/audit", params={"entity": "user", "entity_id": user_id}).json()["data"]
+    assert [e["action"] for e in entries] == ["logout", "login", "login", "create"]
+
+
+def test_ids_and_offsets_beyond_the_databases_integers_are_422_naming_the_field(admin, therapist):
+    """They were 500s (schemathesis): PostgreSQL's INTEGER overflows above 2**31 - 1 (SQLite's above
+    2**63 - 1), and the drivers refuse such a parameter instead of matching no row."""
+    big, huge = 2**31, 10**30
+    cases = [
+        (admin.get, f"/users/{huge}", "user_id"),
+        (admin.patch, f"/users/{big}", "user_id"),
+        (admin.get, f"/users?skip={huge}", "skip"),
+        (admin.get, f"/audit?entity_id={big}", "entity_id"),
+        (admin.get, f"/audit?skip={2**63}", "skip"),
+        (therapist.get, f"/profiles/{big}", "profile_id"),
+        (therapist.get, f"/profiles/{huge}/table", "profile_id"),
+        (therapist.get, f"/profiles/{huge}/plot", "profile_id"),
+        (therapist.post, f"/profiles/{huge}/rehearsals", "profile_id"),
+        (therapist.get, f"/profiles?patient_id={big}", "patient_id"),
+        (therapist.get, f"/profiles?skip={huge}", "skip"),
+        (therapist.get, f"/schedules/{huge}", "schedule_id"),
+        (therapist.patch, f"/schedules/{big}", "schedule_id"),
+        (therapist.delete, f"/schedules/{big}", "schedule_id"),
+        (therapist.get, f"/schedules?patient_id={huge}", "patient_id"),
+        (therapist.get, f"/schedules?skip={big}", "skip"),
+    ]
+    for call, path, field in cases:
+        kwargs = {"json": {}} if call.__name__ in ("patch", "post") else {}
+        r = call(path, **kwargs)
+        assert r.status_code == 422, (path, r.text)
+        assert any(e["msg"] == f"{field}: Input should be less than or equal to 2147483647" for e in r.json()["detail"])
+    body = {"patient_id": huge, "profile_id": 1, "robot": "r", "start": "2031-01-01T09:00:00Z"}
+    r = therapist.post("/schedules", json=body | {"params": {"gain_adm": [0.01] * 4, "speed_scale": 1.0}})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("patient_id: Input should be less")
+    r = therapist.post("/profiles", data={"name": "x", "patient_id": str(big)}, files={"position": ("p", "1 2 3 4\n")})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("patient_id: Input should be less")
+    assert admin.get(f"/users/{big - 1}").json() == {"detail": f"user {big - 1}: not found"}  # the largest id
+
+
+def test_profile_list_and_description_say_whether_there_is_a_force_table(therapist):
+    """They no longer load the tables: has_force comes from the database."""
+    pose = "0.048800 0.729100 0.072600 -0.024000\n" * 3
+    name = unique("force-")
+    with_force = therapist.post(
+        "/profiles", data={"name": name}, files={"position": ("p", pose), "force": ("f", "1 2 3 4\n" * 3)}
+    ).json()
+    without = therapist.post("/profiles", data={"name": name}, files={"position": ("p", pose)}).json()
+    assert (with_force["has_force"], without["has_force"]) == (True, False)
+    listed = therapist.get("/profiles", params={"name": name}).json()["data"]
+    assert listed == [with_force, without]
+    assert [therapist.get(f"/profiles/{p['id']}").json() for p in (with_force, without)] == [with_force, without]
+    assert therapist.get(f"/profiles/{with_force['id']}/table", params={"kind": "force"}).json()["rows"][0] == [
+        1,
+        2,
+        3,
+        4,
+    ]

@@ -1,8 +1,11 @@
 """Schedules over real HTTP (uvicorn on 127.0.0.1), on SQLite and PostgreSQL: booking, validation, robot
-conflicts with the 5 min setup margin, archived patients, filters, PATCH, cancel and the audit trail."""
+conflicts with the 5 min setup margin (also under simultaneous bookings), archived patients, filters, PATCH,
+cancel (refused once started) and the audit trail."""
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime, timedelta, timezone
 
 import httpx
@@ -207,3 +210,70 @@ def test_roles_and_not_found(server, therapist, viewer, profile):
     s = book(therapist, patient, profile, future()).json()
     assert viewer.delete(f"/schedules/{s['id']}").status_code == 403
     assert viewer.patch(f"/schedules/{s['id']}", json={"robot": "x"}).status_code == 403
+
+
+def test_simultaneous_bookings_of_one_slot_give_one_201_and_nine_409(server, therapist, profile):
+    """Ten threads book overlapping slots of one robot at once: the overlap check and the insert of each
+    booking run under the robot's lock (PostgreSQL: advisory lock; SQLite: BEGIN IMMEDIATE), so exactly
+    one wins whatever the interleaving."""
+    patient = new_patient(therapist)
+    t0 = future()
+    robot = unique("race-")
+    barrier = threading.Barrier(10)
+
+    def attempt(i: int) -> httpx.Response:
+        with httpx.Client(base_url=therapist.base_url, headers=therapist.headers, timeout=60.0) as c:
+            barrier.wait()  # every thread has its connection ready: the posts leave together
+            return book(c, patient, profile, t0 + timedelta(seconds=10 * i), robot=robot)
+
+    with ThreadPoolExecutor(max_workers=10) as pool:
+        codes = sorted(r.status_code for r in pool.map(attempt, range(10)))
+    assert codes == [201] + [409] * 9
+    listed = therapist.get("/schedules", params={"robot": robot}).json()
+    assert listed["count"] == 1
+
+
+def test_a_started_schedule_cannot_be_cancelled(server_db, therapist, admin, profile):
+    """A session row (as start_session commits once the core has started) pins its schedule: DELETE is a
+    409 naming the session and changes nothing."""
+    from db.models import Session
+
+    patient = new_patient(therapist)
+    s = book(therapist, patient, profile, future()).json()
+    with server_db() as db:
+        run = Session(
+            schedule_id=s["id"], robot=s["robot"], session_key=unique("k-"), state="finished", outcome="finished"
+        )
+        db.add(run)
+        db.commit()
+    r = therapist.delete(f"/schedules/{s['id']}")
+    assert r.status_code == 409, r.text
+    assert (
+        r.json()["detail"]
+        == f"session: schedule {s['id']} has been started as session {run.id}, it cannot be cancelled"
+    )
+    assert therapist.get(f"/schedules/{s['id']}").json() == s
+    actions = [
+        e["action"] for e in admin.get("/audit", params={"entity": "schedule", "entity_id": s["id"]}).json()["data"]
+    ]
+    assert actions == ["create"]
+
+
+def test_times_at_the_edge_of_the_calendar_are_422_not_500(therapist, profile):
+    """They were 500s (schemathesis): a time that leaves years 1-9999 once in UTC, or a run ending after
+    9999-12-31, overflowed Python's datetime."""
+    patient = new_patient(therapist)
+    out_of_range = "out of range: it must fall within the years 1 to 9999 in UTC"
+    r = book(therapist, patient, profile, datetime(9999, 12, 31, 23, 59, tzinfo=timezone(-timedelta(hours=5))))
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"] == f"start: {out_of_range}", r.text
+    r = book(therapist, patient, profile, datetime(9999, 12, 31, 23, 56, tzinfo=UTC))  # + 10 s + 5 min setup
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["msg"] == "start: the run and its setup would end after year 9999"
+    s = book(therapist, patient, profile, future()).json()
+    for start in ("9999-12-31T23:59:00-05:00", "9999-12-31T23:56:00Z"):
+        r = therapist.patch(f"/schedules/{s['id']}", json={"start": start})
+        assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("start: "), r.text
+    assert therapist.get(f"/schedules/{s['id']}").json() == s
+    for param, value in (("from", "9999-12-31T23:59:00-05:00"), ("to", "0001-01-01T00:00:00+01:00")):
+        r = therapist.get("/schedules", params={param: value})
+        assert r.status_code == 422 and r.json()["detail"][0]["msg"] == f"{param}: {out_of_range}", r.text

@@ -234,11 +234,13 @@ def test_pause_resume_estop_are_forwarded_within_100_ms_and_refusals_are_409(sta
     assert viewer_denied.status_code == 403
 
 
-def test_speed_scale_other_than_1_is_refused(stack):
+def test_speed_scale_plays_the_profile_resampled_in_time(stack):
     sched = stack.schedule(T1[0:100], params={"gain_adm": [0.01] * 4, "speed_scale": 0.5})
+    assert sched["duration_s"] == pytest.approx(1.98)  # 99 steps at half speed: 198 steps of 0.01 s
     r = stack.therapist.post("/sessions", json={"schedule_id": sched["id"]})
-    assert r.status_code == 422, r.text
-    assert r.json()["detail"][0]["msg"] == "params.speed_scale: not supported by the core yet"
+    assert r.status_code == 201, r.text
+    done = stack.wait_session(r.json()["id"], lambda x: x["outcome"] is not None)
+    assert done["outcome"] == "finished" and done["ticks_stored"] == 198, done  # one tick per 0.01 s step
 
 
 def test_a_robot_without_a_core_is_503_naming_it(stack):

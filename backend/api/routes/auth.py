@@ -1,4 +1,4 @@
-"""Login (OAuth2 password form) and the current account."""
+"""Login (OAuth2 password form), logout (revokes the token) and the current account."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from fastapi import APIRouter, Depends, HTTPException, status
 from fastapi.security import OAuth2PasswordRequestForm
 
 from backend.crud import users as crud
-from backend.deps import CurrentUser, SessionDep, SettingsDep
+from backend.deps import CurrentUser, SessionDep, SettingsDep, bearer_token
 from backend.schemas.auth import Token
 from backend.schemas.users import UserPublic
 
@@ -33,3 +33,10 @@ def login(session: SessionDep, settings: SettingsDep, form: Annotated[OAuth2Pass
 def me(user: CurrentUser) -> UserPublic:
     """The account holding the token (any role)."""
     return UserPublic.model_validate(user)
+
+
+@router.post("/logout", status_code=status.HTTP_204_NO_CONTENT)
+def logout(session: SessionDep, user: CurrentUser, token: Annotated[str, Depends(bearer_token)]) -> None:
+    """Revokes the token sent (the account's other tokens stay valid); it is a 401 from then on."""
+    # token is set: CurrentUser has refused a request without one
+    crud.logout(session, user, token)

@@ -1,4 +1,5 @@
-"""Patients: any role reads, therapists write; DELETE archives (a patient is never removed)."""
+"""Patients: any role reads (also a patient's session trends), therapists write; DELETE archives (a patient
+is never removed)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,18 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, status
 
+from backend import records
 from backend.crud import patients as crud
 from backend.deps import ReaderUser, SessionDep, TherapistUser
-from backend.schemas.patients import PatientCreate, PatientPublic, PatientsPublic, PatientUpdate
+from backend.schemas.common import DB_INT_MAX, Id
+from backend.schemas.patients import (
+    PatientCreate,
+    PatientPublic,
+    PatientsPublic,
+    PatientTrends,
+    PatientUpdate,
+    TrendSession,
+)
 
 router = APIRouter(prefix="/patients", tags=["patients"])
 
@@ -19,7 +29,7 @@ def list_patients(
     _: ReaderUser,
     q: Annotated[str | None, Query(max_length=128, description="part of the code or name")] = None,
     archived: Annotated[bool, Query(description="include archived patients")] = False,
-    skip: Annotated[int, Query(ge=0)] = 0,
+    skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> PatientsPublic:
     rows, count = crud.list_patients(session, q, archived, skip, limit)
@@ -33,17 +43,25 @@ def create_patient(session: SessionDep, user: TherapistUser, body: PatientCreate
 
 
 @router.get("/{patient_id}")
-def get_patient(session: SessionDep, _: ReaderUser, patient_id: int) -> PatientPublic:
+def get_patient(session: SessionDep, _: ReaderUser, patient_id: Id) -> PatientPublic:
     return PatientPublic.model_validate(crud.get_patient(session, patient_id))
 
 
 @router.patch("/{patient_id}")
-def update_patient(session: SessionDep, user: TherapistUser, patient_id: int, body: PatientUpdate) -> PatientPublic:
+def update_patient(session: SessionDep, user: TherapistUser, patient_id: Id, body: PatientUpdate) -> PatientPublic:
     changes = body.model_dump(exclude_unset=True)
     return PatientPublic.model_validate(crud.update_patient(session, user, patient_id, changes))
 
 
 @router.delete("/{patient_id}")
-def archive_patient(session: SessionDep, user: TherapistUser, patient_id: int) -> PatientPublic:
+def archive_patient(session: SessionDep, user: TherapistUser, patient_id: Id) -> PatientPublic:
     """Archives the patient and returns it (restore with PATCH ``{"archived": false}``)."""
     return PatientPublic.model_validate(crud.archive_patient(session, user, patient_id))
+
+
+@router.get("/{patient_id}/trends")
+def get_trends(session: SessionDep, _: ReaderUser, patient_id: Id) -> PatientTrends:
+    """The summary of each of the patient's sessions (through their schedules), oldest first. A plain
+    ``def``: parsing every session's ticks runs in the thread pool, off the event loop."""
+    rows = records.trends(session, patient_id)
+    return PatientTrends(patient_id=patient_id, sessions=[TrendSession(**r) for r in rows])

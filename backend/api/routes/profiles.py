@@ -11,6 +11,7 @@ from fastapi import APIRouter, File, Form, Query, UploadFile, status
 from backend.crud import profiles as crud
 from backend.crud.errors import TooLarge
 from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.profiles import ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS
 from db.models import Profile
@@ -28,7 +29,7 @@ async def _read(field: str, upload: UploadFile) -> bytes:
     return raw
 
 
-def public(p: Profile) -> ProfilePublic:
+def public(p: Profile, has_force: bool) -> ProfilePublic:
     return ProfilePublic(
         id=p.id,
         name=p.name,
@@ -37,7 +38,7 @@ def public(p: Profile) -> ProfilePublic:
         rows=p.rows,
         duration_s=crud.duration_s(p),
         dt_s=p.dt_s,
-        has_force=p.force is not None,
+        has_force=has_force,
         feasibility=p.feasibility,
         created_by=p.created_by,
         created_at=p.created_at,
@@ -49,12 +50,12 @@ def list_profiles(
     session: SessionDep,
     _: ReaderUser,
     name: Annotated[str | None, Query(max_length=128, description="exact name: all its versions")] = None,
-    patient_id: Annotated[int | None, Query()] = None,
-    skip: Annotated[int, Query(ge=0)] = 0,
+    patient_id: Annotated[Id | None, Query()] = None,
+    skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> ProfilesPublic:
     rows, count = crud.list_profiles(session, name, patient_id, skip, limit)
-    return ProfilesPublic(data=[public(p) for p in rows], count=count)
+    return ProfilesPublic(data=[public(p, has_force) for p, has_force in rows], count=count)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -65,7 +66,7 @@ async def create_profile(
     position: Annotated[UploadFile, File(description="xm zm theta psi [m m rad rad]: lab text or CSV")],
     force: Annotated[UploadFile | None, File(description="f_xm f_zm m_theta m_psi [N N N·m N·m]")] = None,
     dt_s: Annotated[float, Form(gt=0, le=1.0, description="control period [s]")] = 0.01,
-    patient_id: Annotated[int | None, Form()] = None,
+    patient_id: Annotated[Id | None, Form()] = None,
 ) -> ProfilePublic:
     """Multipart form. 422 naming the field (and row/column) for a bad table, 413 above 8 MB per file."""
     position_raw = await _read("position", position)
@@ -73,19 +74,19 @@ async def create_profile(
     p = await anyio.to_thread.run_sync(
         crud.create_profile, session, user, name, position_raw, force_raw, dt_s, patient_id
     )
-    return public(p)
+    return public(p, p.force is not None)
 
 
 @router.get("/{profile_id}")
-def get_profile(session: SessionDep, _: ReaderUser, profile_id: int) -> ProfilePublic:
-    return public(crud.get_profile(session, profile_id))
+def get_profile(session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePublic:
+    return public(*crud.describe_profile(session, profile_id))
 
 
 @router.get("/{profile_id}/table")
 def get_table(
     session: SessionDep,
     _: ReaderUser,
-    profile_id: int,
+    profile_id: Id,
     kind: Annotated[Literal["position", "force"], Query()] = "position",
 ) -> ProfileTable:
     p = crud.get_profile(session, profile_id)
@@ -94,5 +95,5 @@ def get_table(
 
 
 @router.get("/{profile_id}/plot")
-def get_plot(session: SessionDep, _: ReaderUser, profile_id: int) -> ProfilePlot:
+def get_plot(session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePlot:
     return ProfilePlot(**crud.plot(crud.get_profile(session, profile_id)))

@@ -9,6 +9,7 @@ from backend.crud import profiles as crud
 from backend.crud.errors import Invalid
 from backend.deps import ReaderUser, SessionDep, TherapistUser
 from backend.rehearsal import Busy
+from backend.schemas.common import Id
 from backend.schemas.rehearsals import RehearsalCreate, RehearsalPublic
 
 router = APIRouter(tags=["rehearsals"])
@@ -16,7 +17,7 @@ router = APIRouter(tags=["rehearsals"])
 
 @router.post("/profiles/{profile_id}/rehearsals", status_code=status.HTTP_202_ACCEPTED)
 def create_rehearsal(
-    request: Request, db: SessionDep, _: TherapistUser, profile_id: int, body: RehearsalCreate
+    request: Request, db: SessionDep, _: TherapistUser, profile_id: Id, body: RehearsalCreate
 ) -> RehearsalPublic:
     """Queue a simulated run; poll ``GET /rehearsals/{id}``. 429 when too many are waiting."""
     p = crud.get_profile(db, profile_id)

@@ -5,11 +5,11 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query, status
-from pydantic import AwareDatetime
 
 from backend.crud import schedules as crud
 from backend.crud.errors import Invalid
 from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.schemas.common import DB_INT_MAX, Id, UtcDatetime
 from backend.schemas.schedules import ScheduleCreate, SchedulePublic, SchedulesPublic, ScheduleUpdate
 
 router = APIRouter(prefix="/schedules", tags=["schedules"])
@@ -19,12 +19,12 @@ router = APIRouter(prefix="/schedules", tags=["schedules"])
 def list_schedules(
     session: SessionDep,
     _: ReaderUser,
-    patient_id: Annotated[int | None, Query()] = None,
+    patient_id: Annotated[Id | None, Query()] = None,
     robot: Annotated[str | None, Query(max_length=64)] = None,
-    start_from: Annotated[AwareDatetime | None, Query(alias="from", description="overlapping [from, to)")] = None,
-    start_to: Annotated[AwareDatetime | None, Query(alias="to")] = None,
+    start_from: Annotated[UtcDatetime | None, Query(alias="from", description="overlapping [from, to)")] = None,
+    start_to: Annotated[UtcDatetime | None, Query(alias="to")] = None,
     cancelled: Annotated[bool, Query(description="include cancelled schedules")] = False,
-    skip: Annotated[int, Query(ge=0)] = 0,
+    skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> SchedulesPublic:
     if start_from is not None and start_to is not None and start_to <= start_from:
@@ -41,18 +41,18 @@ def create_schedule(session: SessionDep, user: TherapistUser, body: ScheduleCrea
 
 
 @router.get("/{schedule_id}")
-def get_schedule(session: SessionDep, _: ReaderUser, schedule_id: int) -> SchedulePublic:
+def get_schedule(session: SessionDep, _: ReaderUser, schedule_id: Id) -> SchedulePublic:
     return SchedulePublic.model_validate(crud.get_schedule(session, schedule_id))
 
 
 @router.patch("/{schedule_id}")
-def update_schedule(session: SessionDep, user: TherapistUser, schedule_id: int, body: ScheduleUpdate) -> SchedulePublic:
+def update_schedule(session: SessionDep, user: TherapistUser, schedule_id: Id, body: ScheduleUpdate) -> SchedulePublic:
     """``robot``, ``start`` and/or ``params``; 409 once cancelled or started."""
     changes = body.model_dump(exclude_unset=True)
     return SchedulePublic.model_validate(crud.update_schedule(session, user, schedule_id, changes))
 
 
 @router.delete("/{schedule_id}")
-def cancel_schedule(session: SessionDep, user: TherapistUser, schedule_id: int) -> SchedulePublic:
-    """Cancels the schedule and returns it."""
+def cancel_schedule(session: SessionDep, user: TherapistUser, schedule_id: Id) -> SchedulePublic:
+    """Cancels the schedule and returns it; 409 naming the session once it has been started."""
     return SchedulePublic.model_validate(crud.cancel_schedule(session, user, schedule_id))

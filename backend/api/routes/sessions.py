@@ -1,15 +1,27 @@
 """Sessions: therapists start a schedule's run on its robot and pause, resume, stop or e-stop it; any role
-reads a session and its stored ticks. The core's refusal is a 409 with its reason, no core a 503."""
+reads a session, its stored ticks, their summary and decimated series, and exports them. The core's refusal
+is a 409 with its reason, no core a 503."""
 
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, Query, Request, status
+from fastapi import APIRouter, Query, Request, Response, status
+from sqlalchemy.orm import Session as DbSession
 
+from backend import exports, records
 from backend.crud import sessions as crud
 from backend.deps import ReaderUser, SessionDep, TherapistUser
-from backend.schemas.sessions import CommandReply, SessionCreate, SessionPublic, SessionsPublic, TicksPublic
+from backend.schemas.common import DB_INT_MAX, Id
+from backend.schemas.sessions import (
+    CommandReply,
+    SessionCreate,
+    SessionPublic,
+    SessionSeries,
+    SessionsPublic,
+    SessionSummary,
+    TicksPublic,
+)
 from controlcore.wire import LOG_COLUMNS
 
 router = APIRouter(prefix="/sessions", tags=["sessions"])
@@ -17,8 +29,8 @@ router = APIRouter(prefix="/sessions", tags=["sessions"])
 
 @router.post("", status_code=status.HTTP_201_CREATED)
 def create_session(request: Request, db: SessionDep, user: TherapistUser, body: SessionCreate) -> SessionPublic:
-    """Sends ``load`` (the profile's tables, dt_s, params.gain_adm) then ``start`` to the schedule's robot.
-    422 for params.speed_scale != 1.0 (not supported by the core yet)."""
+    """Sends ``load`` (the profile's tables resampled for params.speed_scale, dt_s, params.gain_adm) then
+    ``start`` to the schedule's robot; 409 when the core refuses, 503 when no core answers."""
     s = crud.start_session(db, request.app.state.core_link, user, body.schedule_id)
     return SessionPublic.model_validate(s)
 
@@ -27,8 +39,8 @@ def create_session(request: Request, db: SessionDep, user: TherapistUser, body: 
 def list_sessions(
     db: SessionDep,
     _: ReaderUser,
-    schedule_id: Annotated[int | None, Query()] = None,
-    skip: Annotated[int, Query(ge=0)] = 0,
+    schedule_id: Annotated[int | None, Query(ge=1, le=DB_INT_MAX)] = None,
+    skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> SessionsPublic:
     rows, count = crud.list_sessions(db, schedule_id, skip, limit)
@@ -36,7 +48,7 @@ def list_sessions(
 
 
 @router.get("/{session_id}")
-def get_session(db: SessionDep, _: ReaderUser, session_id: int) -> SessionPublic:
+def get_session(db: SessionDep, _: ReaderUser, session_id: Id) -> SessionPublic:
     return SessionPublic.model_validate(crud.get_session(db, session_id))
 
 
@@ -44,12 +56,66 @@ def get_session(db: SessionDep, _: ReaderUser, session_id: int) -> SessionPublic
 def get_ticks(
     db: SessionDep,
     _: ReaderUser,
-    session_id: int,
-    start: Annotated[int, Query(alias="from", ge=0)] = 0,
+    session_id: Id,
+    start: Annotated[int, Query(alias="from", ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=10_000)] = 1000,
 ) -> TicksPublic:
     lines = crud.ticks(db, session_id, start, limit)
     return TicksPublic(columns=list(LOG_COLUMNS), start=start, rows=[ln.split(",") for ln in lines])
+
+
+EXPORTS = {
+    "csv": ("csv", "text/csv"),
+    "json": ("json", "application/json"),
+    "hdf5": ("h5", "application/x-hdf5"),
+    "report": ("html", "text/html"),
+}
+"""format -> (file extension, media type)."""
+
+
+def _render(db: DbSession, session_id: Id, fmt: str) -> bytes:
+    lines = records.stored_lines(db, session_id)
+    if fmt == "csv":
+        return exports.csv_bytes(lines)  # the stored text as it is: nothing to parse
+    meta = exports.metadata(db, session_id)
+    if fmt == "json":
+        return exports.json_bytes(meta, lines)
+    if fmt == "hdf5":
+        return exports.hdf5_bytes(meta, records.parse(session_id, meta["outcome"], lines))
+    record = records.parse(session_id, meta["outcome"], lines, records.ANALYSIS)
+    return exports.report_html(meta, record, records.summary(record))
+
+
+# The routes below parse and plot thousands of ticks: plain ``def`` so FastAPI runs them in its thread pool,
+# off the event loop.
+@router.get("/{session_id}/export")
+def export_session(
+    db: SessionDep,
+    _: ReaderUser,
+    session_id: Id,
+    fmt: Annotated[Literal["csv", "json", "hdf5", "report"], Query(alias="format")],
+) -> Response:
+    """The session as a file (attachment ``genu-session-<id>.<csv|json|h5|html>``): CSV of LOG_COLUMNS,
+    JSON ``{"session", "columns", "rows"}``, HDF5 (a dataset per quantity with ``units``) or an HTML report."""
+    content = _render(db, session_id, fmt)
+    ext, media_type = EXPORTS[fmt]
+    disposition = f'attachment; filename="genu-session-{session_id}.{ext}"'
+    return Response(content, media_type=media_type, headers={"Content-Disposition": disposition})
+
+
+@router.get("/{session_id}/summary")
+def get_summary(db: SessionDep, _: ReaderUser, session_id: Id) -> SessionSummary:
+    return SessionSummary(**records.summary(records.load(db, session_id, records.ANALYSIS)))
+
+
+@router.get("/{session_id}/series")
+def get_series(
+    db: SessionDep,
+    _: ReaderUser,
+    session_id: Id,
+    points: Annotated[int, Query(ge=10, le=20_000, description="most samples returned")] = 2000,
+) -> SessionSeries:
+    return SessionSeries(**records.series(records.load(db, session_id, records.ANALYSIS), points))
 
 
 @router.post("/{session_id}/{verb}")
@@ -57,7 +123,7 @@ def command(
     request: Request,
     db: SessionDep,
     user: TherapistUser,
-    session_id: int,
+    session_id: Id,
     verb: Literal["pause", "resume", "stop", "estop"],
 ) -> CommandReply:
     s, reply = crud.forward(db, request.app.state.core_link, user, session_id, verb)

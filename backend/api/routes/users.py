@@ -8,6 +8,7 @@ from fastapi import APIRouter, Query, status
 
 from backend.crud import users as crud
 from backend.deps import AdminUser, SessionDep
+from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.users import UserCreate, UserPublic, UsersPublic, UserUpdate
 
 router = APIRouter(prefix="/users", tags=["users"])
@@ -17,7 +18,7 @@ router = APIRouter(prefix="/users", tags=["users"])
 def list_users(
     session: SessionDep,
     _: AdminUser,
-    skip: Annotated[int, Query(ge=0)] = 0,
+    skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> UsersPublic:
     rows, count = crud.list_users(session, skip, limit)
@@ -31,12 +32,12 @@ def create_user(session: SessionDep, admin: AdminUser, body: UserCreate) -> User
 
 
 @router.get("/{user_id}")
-def get_user(session: SessionDep, _: AdminUser, user_id: int) -> UserPublic:
+def get_user(session: SessionDep, _: AdminUser, user_id: Id) -> UserPublic:
     return UserPublic.model_validate(crud.get_user(session, user_id))
 
 
 @router.patch("/{user_id}")
-def update_user(session: SessionDep, admin: AdminUser, user_id: int, body: UserUpdate) -> UserPublic:
+def update_user(session: SessionDep, admin: AdminUser, user_id: Id, body: UserUpdate) -> UserPublic:
     """Role, active flag and/or password; deactivation revokes the account's tokens."""
     changes = body.model_dump(exclude_unset=True)
     return UserPublic.model_validate(crud.update_user(session, admin, user_id, changes))

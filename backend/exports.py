@@ -1,0 +1,273 @@
+"""A session as a file: CSV (the stored log lines), JSON, HDF5 and a self-contained HTML report.
+
+Every format carries the same ticks (``controlcore.wire.LOG_COLUMNS``) in SI units (m, rad, N, N·m, s;
+``_deg`` columns in degrees); JSON, HDF5 and the report add the session's metadata (``metadata``).
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import json
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+from sqlalchemy.orm import Session as DbSession
+
+from backend import records
+from backend.crud.sessions import get_session
+from controlcore.evader import EvaderParams
+from controlcore.wire import LOG_COLUMNS, SCHEMA_VERSION
+from db.models import Patient, Profile, Schedule, User
+
+REPORT_POINTS = 3000
+"""Samples per plotted curve in the report (records.decimated keeps each bucket's worst safety value)."""
+
+H5_DATASETS: dict[str, tuple[str, str]] = {
+    "seq": ("int64", "1"),
+    "t_s": ("float64", "s"),
+    "progress": ("float64", "1"),
+    "y_ref": ("float64", "m, m, rad, rad"),
+    "y": ("float64", "m, m, rad, rad"),
+    "q_ref": ("float64", "m"),
+    "q": ("float64", "m"),
+    "omega_deg": ("float64", "deg"),
+    "omega_min_deg": ("float64", "deg"),
+    "pair": ("int8", "1"),
+    "det_jd": ("float64", "1"),
+    "evader_active": ("bool", "1"),
+    "sing_pin": ("bool", "1"),
+    "wrench": ("float64", "N, N, N, N·m, N·m, N·m"),
+    "f_eva": ("float64", "N"),
+    "f_adm": ("float64", "N"),
+    "tau": ("float64", "N"),
+}
+"""HDF5 dataset per records.GROUPS entry: dtype and ``units`` ("1": dimensionless; ``pair``: limb numbers 1-4)."""
+
+
+def metadata(db: DbSession, session_id: int) -> dict[str, Any]:
+    """The session's identity and outcome, JSON-ready (datetimes as ISO 8601 UTC; None when unknown)."""
+    s = get_session(db, session_id)
+    sched = db.get(Schedule, s.schedule_id)
+    assert sched is not None
+    patient = db.get(Patient, sched.patient_id)
+    profile = db.get(Profile, sched.profile_id)
+    therapist = db.get(User, s.created_by) if s.created_by is not None else None
+    return {
+        "session_id": s.id,
+        "session_key": s.session_key,
+        "robot": s.robot,
+        "schedule_id": sched.id,
+        "patient_code": patient.code if patient else None,
+        "profile_name": profile.name if profile else None,
+        "profile_version": profile.version if profile else None,
+        "therapist": therapist.name if therapist else None,
+        "started_at": _iso(s.started_at),
+        "ended_at": _iso(s.ended_at),
+        "outcome": s.outcome,
+        "fault": s.fault,
+        "ticks": s.ticks_stored,
+        "record_complete": s.record_complete,
+        "record_note": s.record_note,
+        "schema_version": SCHEMA_VERSION,
+    }
+
+
+def _iso(t: datetime | None) -> str | None:
+    return None if t is None else t.isoformat()
+
+
+def csv_bytes(lines: list[str]) -> bytes:
+    """The LOG_COLUMNS header and every stored line, as the core wrote them (UTF-8, ``\\n`` endings)."""
+    return ("\n".join([",".join(LOG_COLUMNS), *lines]) + "\n").encode()
+
+
+def json_bytes(meta: dict[str, Any], lines: list[str]) -> bytes:
+    """``{"session": meta, "columns": LOG_COLUMNS, "rows": [[...], ...]}``, numbers as JSON numbers and a
+    missing value (nan) as null.
+
+    The rows are the stored cells themselves: the core writes integers and ``%.9g`` floats, already JSON
+    numbers except nan and ±inf, so re-encoding 3 million floats (seconds) is not needed; ``state`` is the
+    one text cell and is quoted."""
+    s = records.STATE_COLUMN
+    rows = []
+    for ln in lines:
+        cells = ln.split(",", s + 1)
+        rows.append(f"[{','.join(cells[:s])},{json.dumps(cells[s])},{cells[s + 1]}]")
+    # every cell but state follows a comma, and state is quoted: these can only be whole non-finite cells
+    body = ",".join(rows).replace(",nan", ",null").replace(",-inf", ",null").replace(",inf", ",null")
+    head = json.dumps({"session": meta, "columns": list(LOG_COLUMNS)})
+    return f'{head[:-1]},"rows":[{body}]}}'.encode()
+
+
+def hdf5_bytes(meta: dict[str, Any], record: records.Record) -> bytes:
+    """One dataset per quantity (H5_DATASETS: dtype, ``units`` and ``columns`` attributes, N rows), ``state``
+    as fixed-length ASCII; the metadata as attributes of the root (an unknown value is left out)."""
+    import h5py  # here, not at the top: it would lengthen every ``genu api`` start for a rare request
+
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        for key, value in meta.items():
+            if value is not None:
+                f.attrs[key] = value
+        for name, (dtype, units) in H5_DATASETS.items():
+            data = record.group(name)
+            ds = f.create_dataset(name, data=data > 0.5 if dtype == "bool" else data.astype(dtype))
+            ds.attrs["units"] = units
+            ds.attrs["columns"] = list(records.GROUPS[name])
+        state = np.char.encode(record.state, "ascii") if len(record) else np.array([], dtype="S1")
+        f.create_dataset("state", data=state).attrs["units"] = ""
+    return buf.getvalue()
+
+
+# ---------------------------------------------------------------- report
+def _svg(fig: Any) -> str:
+    import matplotlib
+
+    buf = io.StringIO()
+    # text as <text>, not glyph outlines: a fifth of the rendering time, and the labels stay searchable.
+    # rcParams are process-wide: a report drawn at the same moment may get outlines for a label or two.
+    with matplotlib.rc_context({"svg.fonttype": "none"}):
+        fig.savefig(buf, format="svg", metadata={"Date": None})
+    text = buf.getvalue()
+    return text[text.index("<svg") :]  # inline: without the XML declaration and DOCTYPE
+
+
+def _figure(rows: int) -> tuple[Any, Any]:
+    """A matplotlib figure of ``rows`` stacked axes sharing time; fixed margins, since a layout engine would
+    double the rendering time."""
+    # imported here, not at the top: matplotlib would lengthen every ``genu api`` start for a rare request.
+    # Figure without pyplot: no global figure registry, so the thread pool may plot several reports at once.
+    from matplotlib.figure import Figure
+
+    height = 1.9 * rows + 0.8
+    fig = Figure(figsize=(9, height))
+    fig.subplots_adjust(left=0.11, right=0.98, top=1 - 0.35 / height, bottom=0.5 / height, hspace=0.12)
+    return fig, fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+
+
+def _plots(d: dict[str, np.ndarray]) -> list[str]:
+    """The report's four plots as inline SVG, from ``records.decimated`` samples; time from the first tick [s]."""
+    t = d["t_s"] - d["t_s"][0] if len(d["t_s"]) else d["t_s"]
+    labels = ("x_m [m]", "z_m [m]", "θ [rad]", "ψ [rad]")
+
+    fig, axes = _figure(4)
+    for i, ax in enumerate(axes):
+        ax.plot(t, d["y_ref"][:, i], color="0.6", lw=1, ls="--", label="reference")
+        ax.plot(t, d["y"][:, i], color="C0", lw=1, label="measured")
+        ax.set_ylabel(labels[i])
+    axes[0].set_title("Range of motion")
+    axes[0].legend(loc="upper right", fontsize="small")
+    axes[-1].set_xlabel("time [s]")
+    rom = _svg(fig)
+
+    fig, (ax,) = _figure(1)
+    ax.plot(t, d["force_n"], color="C3", lw=1)
+    ax.set_title("Interaction force |F|")
+    ax.set_ylabel("[N]")
+    ax.set_xlabel("time [s]")
+    force = _svg(fig)
+
+    fig, (ax,) = _figure(1)
+    ax.plot(t, d["omega_min_deg"], color="C0", lw=1, label="Ω_min")
+    ax.axhline(EvaderParams.omega_lim_deg, color="r", ls="--", lw=1, label=f"limit {EvaderParams.omega_lim_deg:g} deg")
+    ax.fill_between(
+        t, 0, 1, where=d["evader_active"], step="post", color="C1", alpha=0.25, lw=0,
+        transform=ax.get_xaxis_transform(), label="evader active",
+    )  # fmt: skip
+    ax.set_title("Singularity margin Ω_min")
+    ax.set_ylabel("[deg]")
+    ax.set_xlabel("time [s]")
+    ax.legend(loc="upper right", fontsize="small")
+    omega = _svg(fig)
+
+    fig, (ax_m, ax_rad) = _figure(2)
+    for i in (0, 1):
+        ax_m.plot(t, d["tracking_err"][:, i], lw=1, label=labels[i].split()[0])
+    for i in (2, 3):
+        ax_rad.plot(t, d["tracking_err"][:, i], lw=1, label=labels[i].split()[0])
+    ax_m.set_title("Tracking error y - y_ref")
+    ax_m.set_ylabel("[m]")
+    ax_rad.set_ylabel("[rad]")
+    ax_rad.set_xlabel("time [s]")
+    for ax in (ax_m, ax_rad):
+        ax.legend(loc="upper right", fontsize="small")
+    return [rom, force, omega, _svg(fig)]
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.6g}"
+    if isinstance(v, list):
+        return ", ".join(_cell(x) for x in v)
+    if isinstance(v, dict):
+        return "; ".join(f"{k} {_cell(x)}" for k, x in v.items())
+    return str(v)
+
+
+def _record_state(meta: dict[str, Any]) -> str:
+    if meta["record_complete"] is None:
+        return "still being stored"
+    return "complete" if meta["record_complete"] else f"incomplete: {meta['record_note']}"
+
+
+def _table(rows: list[tuple[str, Any]]) -> str:
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(_cell(v))}</td></tr>" for k, v in rows)
+    return f"<table>{body}</table>"
+
+
+SUMMARY_LABELS = (
+    ("ticks", "ticks"),
+    ("duration_s", "duration [s]"),
+    ("rom", "range of motion [min, max] (m, m, rad, rad)"),
+    ("rom_range", "range of motion: max - min (m, m, rad, rad)"),
+    ("force_peak_n", "interaction force peak [N]"),
+    ("force_mean_n", "interaction force mean [N]"),
+    ("torque_peak_nm", "interaction torque peak [N·m]"),
+    ("evader_time_s", "evader active [s]"),
+    ("evader_entries", "evader entries"),
+    ("sing_pin_time_s", "singularity pin [s]"),
+    ("omega_min_deg_min", "least Ω_min [deg]"),
+    ("det_jd_min", "least |det J_D|"),
+    ("tracking_rms", "tracking error RMS (m, m, rad, rad)"),
+    ("tracking_max", "tracking error max |y - y_ref| (m, m, rad, rad)"),
+)
+
+_STYLE = """
+body { font: 14px/1.4 system-ui, sans-serif; margin: 2em auto; max-width: 60em; color: #222; }
+table { border-collapse: collapse; margin: 0.5em 0 1.5em; }
+th, td { border: 1px solid #ccc; padding: 0.2em 0.6em; text-align: left; vertical-align: top; }
+th { background: #f4f4f4; font-weight: 600; }
+figure { margin: 1em 0; } svg { max-width: 100%; height: auto; }
+"""
+
+
+def report_html(meta: dict[str, Any], record: records.Record, summary: dict[str, Any]) -> bytes:
+    """One HTML page without external assets: the metadata and summary tables and four inline SVG plots
+    (range of motion y and y_ref, |F|, Ω_min with its limit and the evader-active stretches, tracking
+    error), over at most REPORT_POINTS samples."""
+    session_rows = [
+        ("session", f"{meta['session_id']} ({meta['session_key']})"),
+        ("patient", meta["patient_code"]),
+        ("profile", f"{meta['profile_name']} v{meta['profile_version']}"),
+        ("robot", meta["robot"]),
+        ("therapist", meta["therapist"]),
+        ("started", meta["started_at"]),
+        ("ended", meta["ended_at"]),
+        ("outcome", meta["outcome"]),
+        ("fault", meta["fault"]),
+        ("record", _record_state(meta)),
+    ]
+    plots = "".join(f"<figure>{svg}</figure>" for svg in _plots(records.decimated(record, REPORT_POINTS)))
+    title = html.escape(f"genu session {meta['session_id']} – patient {meta['patient_code']}")
+    page = (
+        f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{title}</title>'
+        f"<style>{_STYLE}</style></head><body><h1>{title}</h1>"
+        f"<h2>Session</h2>{_table(session_rows)}"
+        f"<h2>Summary</h2>{_table([(label, summary[key]) for key, label in SUMMARY_LABELS])}"
+        f"<h2>Plots</h2>{plots}</body></html>\n"
+    )
+    return page.encode()
