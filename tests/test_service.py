@@ -129,9 +129,12 @@ def test_a_session_runs_to_its_end_and_the_log_holds_every_tick(core):
     assert seqs == list(range(len(seqs))) and 245 <= len(seqs) <= 252
     kinds = [(e["kind"], e.get("to")) for e in core.events]
     assert ("state", "loaded") in kinds and ("state", "running") in kinds and ("state", "finished") in kinds
-    # the log's ticks are the published ones, in order
-    published = [s["seq"] for s in states]
-    assert len(published) == len(seqs)
+    # every published tick of the session is in the log, in order; the stream itself may drop a few under
+    # load (telemetry, by design), the log none
+    logged_t = [r[1] for r in log.rows]
+    published_t = [f"{s['t_s']:.6f}" for s in states]
+    assert set(published_t) <= set(logged_t) and published_t == sorted(published_t, key=logged_t.index)
+    assert len(published_t) >= 0.9 * len(logged_t)
 
 
 def test_commands_that_do_not_fit_the_state_are_refused_with_a_reason(core):

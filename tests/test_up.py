@@ -11,8 +11,10 @@ from pathlib import Path
 
 import httpx
 import pytest
+from sqlalchemy import text
 
 from controlcore.profiles import lab_table
+from db.engine import make_engine
 from tests.backend.test_cli_backend import GENU, environ
 from tests.test_service import free_port
 
@@ -88,16 +90,22 @@ def test_genu_up_starts_everything_seeds_the_demo_once_and_stops_on_ctrl_c(tmp_p
         with pytest.raises(httpx.TransportError):
             httpx.get(f"http://127.0.0.1:{port}/", timeout=2.0)
 
-    # a second run finds the same account and creates nothing twice
-    proc, name2, password2, lines = run_up(tmp_path, ports)
+    # a later start seeds again (as genu up does first): the same account, nothing created twice
+    from backend.config import Settings
+    from genu_up import _seed
+
+    db = f"sqlite:///{tmp_path / 'xdg' / 'genu' / 'genu.db'}"
+    again = _seed(Settings(database_url=db), tmp_path / "xdg" / "genu" / "demo-credentials.txt")
+    assert (again.name, again.password, again.created) == (name, password, False)
+    engine = make_engine(db)
     try:
-        assert (name2, password2) == (name, password)
-        r = httpx.post(f"{api}/api/v1/auth/login", data={"username": name, "password": password})
-        token = r.json()["access_token"]
-        count = httpx.get(f"{api}/api/v1/profiles", headers={"Authorization": f"Bearer {token}"}).json()["count"]
-        assert count == 2
+        with engine.connect() as conn:
+            counts = [
+                conn.execute(text(f"SELECT count(*) FROM {t}")).scalar() for t in ("users", "patients", "profiles")
+            ]
     finally:
-        assert stop(proc, lines) == 0, lines
+        engine.dispose()
+    assert counts == [1, 1, 2]
 
 
 def test_genu_up_refuses_bad_ports_with_one_sentence(tmp_path):

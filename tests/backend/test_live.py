@@ -11,16 +11,18 @@ from collections.abc import Iterator
 import httpx
 import pytest
 
-from tests.backend.conftest import BACKENDS, fresh_database
+from tests.backend.conftest import fresh_database
 from tests.backend.test_sessions import ROBOT, T1, Stack
 
 VIEWER_URL = "http://127.0.0.1:18080"
 
 
-@pytest.fixture(scope="module", params=BACKENDS)
-def stack(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    # SQLite only: these endpoints read the database for the token and one duration, which
+    # test_sessions.py and test_api.py already cover on both databases
     tmp = tmp_path_factory.mktemp("live")
-    for url in fresh_database(request.param, tmp):
+    for url in fresh_database("sqlite", tmp):
         s = Stack(tmp, url, {"GENU_VIEWER_URL": VIEWER_URL, "GENU_ROBOTS": f"{ROBOT},spare2"})
         try:
             yield s
