@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.dmp import MSDDesign, design_msd, zoh_msd
+from controlcore.dmp import MSDDesign, design_msd, zoh_coefficients, zoh_msd, zoh_step
 
 __all__ = ["Admittance", "admittance_design"]
 
@@ -39,27 +39,32 @@ def admittance_design(
 
 
 class Admittance:
-    """H_lambda(s) for the 4 Cartesian DOFs with explicit state (F_H, dF_H/dt)."""
+    """H_lambda(s) for the 4 Cartesian DOFs with explicit state (F_H, dF_H/dt), kept in plain floats."""
 
     def __init__(self, design: MSDDesign, dt_s: float) -> None:
         self.design = design
-        phi, gam = zoh_msd(design, dt_s)
-        self._p00, self._p01 = phi[:, 0, 0].copy(), phi[:, 0, 1].copy()
-        self._p10, self._p11 = phi[:, 1, 0].copy(), phi[:, 1, 1].copy()
-        self._g0, self._g1 = gam[:, 0].copy(), gam[:, 1].copy()
+        self._coef = zoh_coefficients(*zoh_msd(design, dt_s))
+        self._zero = [0.0] * design.k.size
         self.reset()
 
     def reset(self) -> None:
-        self.f_h = np.zeros(self.design.k.size)
-        self._rate = np.zeros(self.design.k.size)
+        self._f = self._rate = self._zero
+
+    @property
+    def f_h(self) -> Array:
+        """F_H of the last period."""
+        return np.array(self._f)
 
     def step(self, e_f: Array, sing_pin: bool) -> Array:
         """One period with input e_F (eq. 28); ``sing_pin`` True zeroes the input. Returns F_H."""
-        u = np.zeros_like(self.f_h) if sing_pin else e_f
-        f = self._p00 * self.f_h + self._p01 * self._rate + self._g0 * u
-        self._rate = self._p10 * self.f_h + self._p11 * self._rate + self._g1 * u
-        self.f_h = f
-        return f
+        return np.array(
+            self.step_floats(np.broadcast_to(np.asarray(e_f, dtype=float), (len(self._f),)).tolist(), sing_pin)
+        )
+
+    def step_floats(self, e_f: list[float], sing_pin: bool) -> list[float]:
+        """``step`` in plain floats (the tick's path)."""
+        self._f, self._rate = zoh_step(self._coef, self._f, self._rate, self._zero if sing_pin else e_f)
+        return self._f
 
     @staticmethod
     def coupling(jd: Array, f_h: Array) -> Array:

@@ -25,8 +25,8 @@ from numpy.typing import ArrayLike, NDArray
 from controlcore.admittance import Admittance, admittance_design
 from controlcore.dmp import DMP, design_msd
 from controlcore.dynamics import BodyParams, platform_wrench_to_pose
-from controlcore.evader import Evader, EvaderParams
-from controlcore.force_profile import ForceProfile, admittance_error
+from controlcore.evader import Evader, EvaderParams, Score
+from controlcore.force_profile import ForceProfile
 from controlcore.kinematics import PAPER_GEOMETRY, Geometry, PoseIndices, evaluate_pose, omega_min_many
 from controlcore.pdg import PDGController, PDGGains
 from controlcore.tracking import reference_lengths
@@ -151,8 +151,8 @@ class Controller:
         )
         self.evader = Evader(cfg.evader)
         self.pdg = PDGController(cfg.pdg, cfg.body, cfg.geom)
-        self._q_lo = np.array(cfg.geom.q_min)
-        self._q_hi = np.array(cfg.geom.q_max)
+        self._q_lo = list(cfg.geom.q_min)
+        self._q_hi = list(cfg.geom.q_max)
         self.q_demo = q_d
 
     def start(self, q_meas: ArrayLike) -> None:
@@ -190,33 +190,49 @@ class Controller:
         )
 
     def tick(self, m: Measurement, rate: float = 1.0) -> TickOutput:
-        """The 100 Hz step; ``rate`` < 1 slows the phase (1 runs the exercise as learned, 0 halts it)."""
+        """The 100 Hz step; ``rate`` < 1 slows the phase (1 runs the exercise as learned, 0 halts it).
+
+        The 4-vectors go through it as plain floats, unrolled (a numpy call on 4 floats costs several
+        times its arithmetic); the products and solves with J_D stay in numpy.  Every result is the one
+        of the array expressions to the last bit: the same operations in the same order.
+        """
         cfg = self.config
-        ind = evaluate_pose(m.y, cfg.geom)
+        y = m.y.tolist()
+        ind = evaluate_pose(y, cfg.geom)
         jd = ind.jd
-        f_meas = -platform_wrench_to_pose(m.wrench, m.y)
-        e_f = admittance_error(self.force.reference(self.dmp.x), f_meas)
+        f_meas = -platform_wrench_to_pose(m.wrench, y)
+        r0, r1, r2, r3 = self.force.reference(self.dmp.x).tolist()
+        m0, m1, m2, m3 = f_meas.tolist()
+        e_f = [r0 - m0, r1 - m1, r2 - m2, r3 - m3]  # e_F = F_ref - F_meas (eq. 14)
         singular = ind.omega_min_deg < cfg.evader.omega_lim_deg or abs(ind.det_jd) < cfg.evader.det_lim
         sing_pin = cfg.sing_pin_enabled and singular
         if cfg.admittance_enabled:
-            f_h = self.admittance.step(e_f, sing_pin)
+            f_h = np.array(self.admittance.step_floats(e_f, sing_pin))
             f_adm = Admittance.coupling(jd, f_h)
         else:
             f_h = f_adm = np.zeros(4)
+        adm = f_adm.tolist()
         if cfg.evader_enabled:
-            f_eva = self.evader.update(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, jd, f_adm))
+            eva = self.evader.update_floats(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, jd, adm))
         else:
-            f_eva = np.zeros(4)
-        q_ref = np.clip(self.dmp.step(f_eva + f_adm, rate), self._q_lo, self._q_hi)
-        self._q_hold = q_ref
-        qd_ref = self.dmp.v
-        tau = self.pdg.command(q_ref, qd_ref, m.q, m.y, jd)
+            eva = [0.0] * 4
+        (e0, e1, e2, e3), (a0, a1, a2, a3) = eva, adm
+        (y0, y1, y2, y3), qd_ref = self.dmp.advance([e0 + a0, e1 + a1, e2 + a2, e3 + a3], rate)
+        (l0, l1, l2, l3), (h0, h1, h2, h3) = self._q_lo, self._q_hi
+        q_ref = [
+            l0 if y0 < l0 else h0 if y0 > h0 else y0,
+            l1 if y1 < l1 else h1 if y1 > h1 else y1,
+            l2 if y2 < l2 else h2 if y2 > h2 else y2,
+            l3 if y3 < l3 else h3 if y3 > h3 else y3,
+        ]
+        self._q_hold = q_ref_arr = np.array(q_ref)
+        tau = self.pdg.command_floats(q_ref, qd_ref, m.q.tolist(), y, jd)
         return TickOutput(
-            tau=tau,
-            q_ref=q_ref,
-            qd_ref=qd_ref,
+            tau=np.array(tau),
+            q_ref=q_ref_arr,
+            qd_ref=np.array(qd_ref),
             indices=ind,
-            f_eva=f_eva,
+            f_eva=np.array(eva),
             f_adm=f_adm,
             f_h=f_h,
             f_meas=f_meas,
@@ -226,16 +242,24 @@ class Controller:
             progress=min(1.0, self.dmp.n / (self.rows - 1)),
         )
 
-    def _scorer(self, m: Measurement, jd: Array, f_adm: Array):
+    def _scorer(self, m: Measurement, jd: Array, f_adm: list[float]) -> Score:
         """The evader's look-ahead: next DMP reference per candidate, its pose to first order, Omega_min."""
-        steps, geom, lo, hi = self.config.lookahead_steps, self.config.geom, self._q_lo, self._q_hi
+        steps, geom = self.config.lookahead_steps, self.config.geom
 
-        def score(candidates: Array) -> tuple[Array, Array]:
-            gain = self.dmp.coupling_gain(steps)
-            q_free = self.dmp.free_response(steps) + gain * f_adm
-            q_next = q_free + gain * candidates
-            inside = np.all((q_next >= lo) & (q_next <= hi), axis=1)
-            y_next = m.y + np.linalg.solve(jd, (q_next - m.q).T).T
-            return inside, np.array(omega_min_many(y_next, geom))
+        def score(candidates: list[list[float]]) -> tuple[list[bool], list[float]]:
+            g0, g1, g2, g3 = self.dmp.coupling_gain_floats(steps)
+            f0, f1, f2, f3 = self.dmp.free_response_floats(steps)
+            a0, a1, a2, a3 = f_adm
+            f0, f1, f2, f3 = f0 + g0 * a0, f1 + g1 * a1, f2 + g2 * a2, f3 + g3 * a3  # q_free, with f_C_adm
+            (l0, l1, l2, l3), (h0, h1, h2, h3) = self._q_lo, self._q_hi
+            x0, x1, x2, x3 = m.q.tolist()
+            inside, dq = [], []
+            for c0, c1, c2, c3 in candidates:
+                n0, n1, n2, n3 = f0 + g0 * c0, f1 + g1 * c1, f2 + g2 * c2, f3 + g3 * c3
+                inside.append(l0 <= n0 <= h0 and l1 <= n1 <= h1 and l2 <= n2 <= h2 and l3 <= n3 <= h3)
+                dq += (n0 - x0, n1 - x1, n2 - x2, n3 - x3)
+            # the four candidates in one solve, J_D factorised once (LAPACK, as the array formulation)
+            y_next = (m.y + np.linalg.solve(jd, np.array(dq).reshape(4, 4).T).T).tolist()
+            return inside, omega_min_many(y_next, geom)
 
         return score

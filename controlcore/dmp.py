@@ -31,7 +31,16 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
 
-__all__ = ["DMP", "SETTLING_2PCT_CRITICAL", "MSDDesign", "PhaseBasis", "design_msd", "zoh_msd"]
+__all__ = [
+    "DMP",
+    "SETTLING_2PCT_CRITICAL",
+    "MSDDesign",
+    "PhaseBasis",
+    "design_msd",
+    "zoh_coefficients",
+    "zoh_msd",
+    "zoh_step",
+]
 
 Array = NDArray[np.float64]
 
@@ -102,6 +111,50 @@ def zoh_msd(design: MSDDesign, dt_s: float) -> tuple[Array, Array]:
     return phi, gam
 
 
+def zoh_coefficients(phi: Array, gamma: Array) -> tuple[list[float], ...]:
+    """Phi, Gamma of zoh_msd as plain lists (p00, p01, p10, p11, g0, g1), each over the DOFs, for zoh_step."""
+    return (*phi.reshape(-1, 4).T.tolist(), *gamma.T.tolist())
+
+
+def zoh_step(coef: tuple, y: list, v: list, u: list, f_c: list | None = None) -> tuple[list[float], list[float]]:
+    """[y, v] <- Phi [y, v] + Gamma (u + f_c) per DOF, in plain floats.
+
+    Ten array operations on 4 floats cost several times their arithmetic in numpy's per-call overhead;
+    the terms are summed in the order of the array expressions, so the results are the same.
+    """
+    p00, p01, p10, p11, g0, g1 = coef
+    if len(y) == 4:
+        # unrolled for the robot's 4 DOFs: less than half the cost of the comprehensions below
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = p00, p01, p10, p11
+        (e0, e1, e2, e3), (f0, f1, f2, f3) = g0, g1
+        y0, y1, y2, y3 = y
+        v0, v1, v2, v3 = v
+        u0, u1, u2, u3 = u
+        if f_c is not None:
+            w0, w1, w2, w3 = f_c
+            u0, u1, u2, u3 = u0 + w0, u1 + w1, u2 + w2, u3 + w3
+        return (
+            [
+                a0 * y0 + b0 * v0 + e0 * u0,
+                a1 * y1 + b1 * v1 + e1 * u1,
+                a2 * y2 + b2 * v2 + e2 * u2,
+                a3 * y3 + b3 * v3 + e3 * u3,
+            ],
+            [
+                c0 * y0 + d0 * v0 + f0 * u0,
+                c1 * y1 + d1 * v1 + f1 * u1,
+                c2 * y2 + d2 * v2 + f2 * u2,
+                c3 * y3 + d3 * v3 + f3 * u3,
+            ],
+        )
+    if f_c is not None:
+        u = [a + b for a, b in zip(u, f_c, strict=True)]
+    return (
+        [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p00, p01, g0, y, v, u, strict=True)],
+        [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p10, p11, g1, y, v, u, strict=True)],
+    )
+
+
 @dataclass(frozen=True)
 class PhaseBasis:
     """Radial basis functions on the canonical phase (eqs. 2-4), shared by position and force (eq. 13).
@@ -155,15 +208,22 @@ class PhaseBasis:
 
     def evaluate(self, weights: Array, x: float) -> Array:
         """sum_i w_i Psi_i(x) x / sum_i Psi_i(x) (eqs. 2 and 13), shape (n,)."""
+        s, scale = self.terms(weights, x)
+        return s * scale
+
+    def terms(self, weights: Array, x: float) -> tuple[Array, float]:
+        """evaluate's two factors: sum_i w_i Psi_i(x) (n,) and x / sum_i Psi_i(x) (0 where x <= 0)."""
         if x <= 0.0:
-            return np.zeros(weights.shape[1])
+            return np.zeros(weights.shape[1]), 0.0
         i0 = round(-math.log(x) * self.tau_s / (self.alpha_x * self.spacing_s))
         lo = min(max(0, i0 - WINDOW), self.centers.size - 1)
         hi = min(self.centers.size, max(lo + 1, i0 + WINDOW + 1))
-        arg = self.widths[lo:hi] * (x - self.centers[lo:hi]) ** 2
-        # shifted by the smallest exponent so the normalising sum is >= 1 even far past the last centre
-        psi = np.exp(arg.min() - arg)
-        return (psi @ weights[lo:hi]) * (x / psi.sum())
+        d = x - self.centers[lo:hi]
+        arg = self.widths[lo:hi] * (d * d)
+        # shifted by the smallest exponent so the normalising sum is >= 1 even far past the last centre;
+        # the ufuncs' own reductions (ndarray.min and .sum add a Python layer over the same ones)
+        psi = np.exp(np.minimum.reduce(arg) - arg)
+        return psi @ weights[lo:hi], x / float(np.add.reduce(psi))
 
 
 class DMP:
@@ -201,15 +261,12 @@ class DMP:
         m, d, k = (np.broadcast_to(a, (n_dof,)).astype(float) for a in (self.design.m, self.design.d, self.design.k))
         self.m_, self.d_, self.k_ = m, d, k
         self.phi_, self.gamma_ = zoh_msd(MSDDesign(m, d, k), self.dt_s)
-        # contiguous per-DOF coefficients for the tick: [y, v] <- Phi [y, v] + Gamma u
-        self._p00, self._p01 = self.phi_[:, 0, 0].copy(), self.phi_[:, 0, 1].copy()
-        self._p10, self._p11 = self.phi_[:, 1, 0].copy(), self.phi_[:, 1, 1].copy()
-        self._g0, self._g1 = self.gamma_[:, 0].copy(), self.gamma_[:, 1].copy()
-        self._gains: dict[int, Array] = {}
+        self._coef = zoh_coefficients(self.phi_, self.gamma_)
+        self._gains: dict[int, list[float]] = {}
         self.tau_ = (yd.shape[0] - 1) * self.dt_s
         self.y0_ = yd[0].copy()
         self.goal_ = yd[-1].copy()
-        self._kg = k * self.goal_
+        self._kg = (k * self.goal_).tolist()
         self._drive_x, self._drive_u = math.nan, self._kg
         self.basis_ = PhaseBasis.for_duration(self.tau_, self.dt_s, self.alpha_x, self.n_basis)
         self.decay_ = self.basis_.decay
@@ -217,6 +274,14 @@ class DMP:
         acc = np.gradient(vel, self.dt_s, axis=0)
         # Required forcing so that m y'' + d y' + k y = k g + f reproduces the demonstration (eq. 5, f_C = 0).
         self.weights_ = self.basis_.fit(m * acc + d * vel + k * (yd - self.goal_))
+        # k g + f(x) along the nominal phase (rate 1 from x = 1, x_n by the very products the step makes),
+        # tabulated once here: the tick then looks its drive up instead of evaluating the basis (a fifth
+        # of its cost), and gets the same bits, the same function of the same x.
+        self._drives: dict[float, list[float]] = {}
+        x = 1.0
+        for _ in range(yd.shape[0]):
+            self._drives[x] = self._forcing_drive(x)
+            x *= self.decay_
         self.fitted_ = True
         self.reset()
         return self
@@ -226,11 +291,29 @@ class DMP:
         return self.basis_.evaluate(self.weights_, x)
 
     # -- running -------------------------------------------------------------------------------------
+    @property
+    def y(self) -> Array:
+        """Position, shape (n,)."""
+        return np.array(self._y)
+
+    @y.setter
+    def y(self, value: ArrayLike) -> None:
+        self._y = np.asarray(value, dtype=float).tolist()
+
+    @property
+    def v(self) -> Array:
+        """Velocity, shape (n,)."""
+        return np.array(self._v)
+
+    @v.setter
+    def v(self, value: ArrayLike) -> None:
+        self._v = np.asarray(value, dtype=float).tolist()
+
     def reset(self, y: ArrayLike | None = None) -> None:
         """Back to the start of the demonstration (x = 1, at rest), optionally from another position."""
         self._require_fit()
-        self.y = self.y0_.copy() if y is None else np.array(y, dtype=float)
-        self.v = np.zeros_like(self.y)
+        self.y = self.y0_ if y is None else y
+        self._v = [0.0] * len(self._y)
         self.x = 1.0
         self.n = 0
         self._progress = 0.0
@@ -239,12 +322,20 @@ class DMP:
         if not self.fitted_:
             raise RuntimeError("the DMP has not been fitted to a demonstration")
 
-    def _drive(self, x: float) -> Array:
-        """k g + f(x): the uncoupled input at phase x, kept for the tick (look-ahead and step share it)."""
-        if x != self._drive_x:
-            self._drive_x = x
-            self._drive_u = self._kg + self.basis_.evaluate(self.weights_, x)
-        return self._drive_u
+    def _forcing_drive(self, x: float) -> list[float]:
+        """k g + f(x), the uncoupled input at phase x."""
+        s, scale = self.basis_.terms(self.weights_, x)
+        return [kg + v * scale for kg, v in zip(self._kg, s.tolist(), strict=True)]
+
+    def _drive(self, x: float) -> list[float]:
+        """k g + f(x): from the table on the nominal phase, else evaluated and kept for the next call
+        (after a slowed phase the look-ahead and the step share it)."""
+        u = self._drives.get(x)
+        if u is None:
+            if x != self._drive_x:
+                self._drive_x, self._drive_u = x, self._forcing_drive(x)
+            u = self._drive_u
+        return u
 
     def step(self, f_c: ArrayLike | None = None, rate: float = 1.0) -> Array:
         """Advance one period under coupling f_C (held over the period); returns the new position.
@@ -254,17 +345,17 @@ class DMP:
         """
         if not self.fitted_:
             self._require_fit()
-        u = self._drive(self.x)
-        if f_c is not None:
-            u = u + f_c
-        y, v = self.y, self.v
-        self.y = self._p00 * y + self._p01 * v + self._g0 * u
-        self.v = self._p10 * y + self._p11 * v + self._g1 * u
+        f = None if f_c is None else np.broadcast_to(np.asarray(f_c, dtype=float), (len(self._y),)).tolist()
+        return np.array(self.advance(f, rate)[0])
+
+    def advance(self, f_c: list[float] | None = None, rate: float = 1.0) -> tuple[list[float], list[float]]:
+        """``step`` in plain floats (the tick's path): f_C as a list; the new position and velocity."""
+        self._y, self._v = zoh_step(self._coef, self._y, self._v, self._drive(self.x), f_c)
         if rate > 0.0:
             self.x *= self.decay_ if rate == 1.0 else self.decay_**rate
             self._progress += rate
             self.n = int(self._progress)
-        return self.y
+        return self._y, self._v
 
     def lookahead(self, f_c: ArrayLike, steps: int = 1) -> Array:
         """Positions after ``steps`` periods under each coupling in ``f_c`` (..., n), state untouched.
@@ -279,21 +370,29 @@ class DMP:
 
     def free_response(self, steps: int = 1) -> Array:
         """Position after ``steps`` periods with no coupling, from the current state (untouched)."""
-        y, v, x = self.y, self.v, self.x
+        return np.array(self.free_response_floats(steps))
+
+    def free_response_floats(self, steps: int = 1) -> list[float]:
+        """free_response as a list (the tick's look-ahead)."""
+        y, v, x = self._y, self._v, self.x
         for k in range(steps):
-            u = self._drive(x) if k == 0 else self._kg + self.basis_.evaluate(self.weights_, x)
-            y, v = self._p00 * y + self._p01 * v + self._g0 * u, self._p10 * y + self._p11 * v + self._g1 * u
+            u = self._drive(x) if k == 0 else self._drives.get(x) or self._forcing_drive(x)
+            y, v = zoh_step(self._coef, y, v, u)
             x *= self.decay_
         return y
 
     def coupling_gain(self, steps: int = 1) -> Array:
         """G_k (n,): the position change after ``steps`` periods per unit constant coupling, from rest."""
+        return np.array(self.coupling_gain_floats(steps))
+
+    def coupling_gain_floats(self, steps: int = 1) -> list[float]:
+        """coupling_gain as a list (cached per horizon)."""
         gain = self._gains.get(steps)
         if gain is None:
-            y = np.zeros_like(self._g0)
-            v = np.zeros_like(self._g0)
+            n = len(self._kg)
+            y, v, one = [0.0] * n, [0.0] * n, [1.0] * n
             for _ in range(steps):
-                y, v = self._p00 * y + self._p01 * v + self._g0, self._p10 * y + self._p11 * v + self._g1
+                y, v = zoh_step(self._coef, y, v, one)
             gain = self._gains[steps] = y
         return gain
 

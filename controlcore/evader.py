@@ -22,7 +22,7 @@ the derivative is the backward difference of e over one period.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,10 +35,11 @@ Array = NDArray[np.float64]
 # The four direction choices (d_1, d_2) of eq. 24.
 DIRECTIONS = np.array([[1.0, 1.0], [1.0, -1.0], [-1.0, 1.0], [-1.0, -1.0]])
 
-_D_I, _D_J = DIRECTIONS[:, 0].copy(), DIRECTIONS[:, 1].copy()
 _DIRS = [tuple(d) for d in DIRECTIONS.tolist()]
 
-Score = Callable[[Array], tuple[Array, Array]]
+# score(candidates) -> (inside, omega): four candidate coupling vectors as rows of plain floats in, per
+# candidate whether the DMP's next reference stays inside the actuator ranges and its Omega_min out.
+Score = Callable[[list[list[float]]], tuple[Sequence[bool], Sequence[float]]]
 
 
 @dataclass(frozen=True)
@@ -75,11 +76,16 @@ class Evader:
     def reset(self) -> None:
         self._int = ([0.0] * 4, [0.0] * 4)  # [int e_Omega dt], [int e_J dt] per limb
         self._dirs = [1.0] * 4
-        self.force = np.zeros(4)
+        self._force = [0.0] * 4
         self.active = False
         self.pair: tuple[int, int] | None = None
         self.flips = 0
         self._e_prev: tuple[float, float] | None = None
+
+    @property
+    def force(self) -> Array:
+        """f_C_eva of the last period [N]."""
+        return np.array(self._force)
 
     @property
     def int_omega(self) -> Array:
@@ -99,6 +105,10 @@ class Evader:
 
     def update(self, omega_min_deg: float, pair: tuple[int, int], det_jd: float, score: Score) -> Array:
         """One period; returns f_C_eva (4,) in joint space [N]."""
+        return np.array(self.update_floats(omega_min_deg, pair, det_jd, score))
+
+    def update_floats(self, omega_min_deg: float, pair: tuple[int, int], det_jd: float, score: Score) -> list[float]:
+        """``update`` with f_C_eva as a plain list (the tick's path)."""
         p = self.p
         dt, ki = p.dt_s, p.ki
         e_om, e_j = 1.0 - omega_min_deg / p.omega_lim_deg, 1.0 - abs(det_jd) / p.det_lim
@@ -110,13 +120,23 @@ class Evader:
         i_om, i_det = self._int
         if not self.active:
             # eq. 25: P and D cancelled, every integrator discharges to 0, force = integral action.
-            for k in range(4):
-                i_om[k] = max(i_om[k] + e_om * dt, 0.0)
-                i_det[k] = max(i_det[k] + e_j * dt, 0.0)
-            d = self._dirs
-            self.force = np.array([d[k] * ki * (i_om[k] + i_det[k]) for k in range(4)])
+            # Unrolled over the 4 limbs (the tick's most frequent branch); "0.0 if v < 0.0 else v" is
+            # max(v, 0.0) without the call.
+            s_om, s_j = e_om * dt, e_j * dt
+            o0, o1, o2, o3 = i_om
+            o0, o1, o2, o3 = o0 + s_om, o1 + s_om, o2 + s_om, o3 + s_om
+            o0, o1 = (0.0 if o0 < 0.0 else o0), (0.0 if o1 < 0.0 else o1)
+            o2, o3 = (0.0 if o2 < 0.0 else o2), (0.0 if o3 < 0.0 else o3)
+            j0, j1, j2, j3 = i_det
+            j0, j1, j2, j3 = j0 + s_j, j1 + s_j, j2 + s_j, j3 + s_j
+            j0, j1 = (0.0 if j0 < 0.0 else j0), (0.0 if j1 < 0.0 else j1)
+            j2, j3 = (0.0 if j2 < 0.0 else j2), (0.0 if j3 < 0.0 else j3)
+            i_om[:] = o0, o1, o2, o3
+            i_det[:] = j0, j1, j2, j3
+            d0, d1, d2, d3 = self._dirs
+            self._force = [d0 * ki * (o0 + j0), d1 * ki * (o1 + j1), d2 * ki * (o2 + j2), d3 * ki * (o3 + j3)]
             self.pair = None
-            return self.force
+            return self._force
         i, j = pair
         mag_i = mag_j = 0.0
         for integ, e, de, on in ((i_om, e_om, de_om, on_om), (i_det, e_j, de_j, on_j)):
@@ -131,15 +151,13 @@ class Evader:
                 mag_j += ki * v_j
             integ[i], integ[j] = v_i, v_j
         mag_i, mag_j = max(mag_i, 0.0), max(mag_j, 0.0)
-        candidates = np.empty((4, 4))
-        candidates[:] = self.force
-        candidates[:, i] = _D_I * mag_i
-        candidates[:, j] = _D_J * mag_j
+        candidates = [self._force.copy() for _ in _DIRS]
+        for c, (d_i, d_j) in zip(candidates, _DIRS, strict=True):
+            c[i], c[j] = d_i * mag_i, d_j * mag_j
         inside, omega = score(candidates)
-        value = omega.tolist()
-        ok = inside.tolist()
-        if any(ok):
-            value = [v if o else -math.inf for v, o in zip(value, ok, strict=True)]
+        value = list(omega)
+        if any(inside):
+            value = [v if o else -math.inf for v, o in zip(value, inside, strict=True)]
         best = max(range(4), key=value.__getitem__)
         d_i, d_j = self._dirs[i], self._dirs[j]
         current = (0 if d_j > 0 else 1) if d_i > 0 else (2 if d_j > 0 else 3)
@@ -149,6 +167,6 @@ class Evader:
         if self.pair == pair and (new_i != d_i or new_j != d_j):
             self.flips += 1
         self._dirs[i], self._dirs[j] = new_i, new_j
-        self.force = candidates[best]
+        self._force = candidates[best]
         self.pair = pair
-        return self.force
+        return self._force

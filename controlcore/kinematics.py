@@ -145,9 +145,11 @@ class Geometry:
 
     @cached_property
     def _scalars(self) -> tuple[float, ...]:
-        b = self.base_points
-        p = self.platform_points
-        return (*b[:3].ravel().tolist(), self.d_s, *p.ravel().tolist())
+        # The scalar fast path's anchors without their structural zeros (every z, A0's y and a1's y),
+        # which it leaves out of the arithmetic.
+        (ax, _, _), (bx, by, _), (cx, cy, _) = self.base_points[:3].tolist()
+        (pax, _), (pbx, pby), (pcx, pcy) = self.platform_points.tolist()
+        return (ax, bx, by, cx, cy, self.d_s, pax, pbx, pby, pcx, pcy)
 
 
 PAPER_GEOMETRY = Geometry()
@@ -435,33 +437,42 @@ def limit_violations(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> list[str]
 
 # ---------------------------------------------------------------------------------------------------------
 # Scalar fast path: one pose, plain floats.  A 4x4 numpy call costs microseconds of overhead each, which
-# the 100 Hz tick cannot afford several times over; these loops are over the 3 UPS limbs, not the DOFs.
+# the 100 Hz tick cannot afford several times over.
 
 
 def _ik_jd_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ...]) -> tuple[list, list]:
-    ax0, ay0, az0, bx0, by0, bz0, cx0, cy0, cz0, ds, pax, pay, pbx, pby, pcx, pcy = g
+    ax0, bx0, by0, cx0, cy0, ds, pax, pbx, pby, pcx, pcy = g
     ct, st, cp, sp = math.cos(y2), math.sin(y2), math.cos(y3), math.sin(y3)
-    q = [0.0, 0.0, 0.0, 0.0]
-    jd = [None, None, None, None]
-    for i, px, py, bx, by, bz in (
-        (0, pax, pay, ax0, ay0, az0),
-        (1, pbx, pby, bx0, by0, bz0),
-        (2, pcx, pcy, cx0, cy0, cz0),
-    ):
-        u = px * cp - py * sp
-        ry = px * sp + py * cp
-        rx, rz = u * ct, -u * st
-        dx, dy, dz = y0 + rx - bx, ry - by, y1 + rz - bz
-        qi = math.sqrt(dx * dx + dy * dy + dz * dz)
-        inv = 1.0 / qi
-        zx, zy, zz = dx * inv, dy * inv, dz * inv
-        q[i] = qi
-        jd[i] = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
-    dx, dz = y0 - ds, y1
-    q4 = math.sqrt(dx * dx + dz * dz)
-    q[3] = q4
-    jd[3] = [dx / q4, dz / q4, 0.0, 0.0]
-    return q, jd
+    # The three UPS limbs unrolled: on this path (15 calls a tick: plant, FK monitor, pose indices) the
+    # loop's tuple packing and indexed stores cost a quarter of the function.
+    # Row i of J_D is (z_x, z_z, (r x z)_y, (r x z) . n).
+    u = pax * cp
+    ry = pax * sp
+    rx, rz = u * ct, -u * st
+    dx, dy, dz = y0 + rx - ax0, ry, y1 + rz
+    q1 = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv = 1.0 / q1
+    zx, zy, zz = dx * inv, dy * inv, dz * inv
+    j1 = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
+    u = pbx * cp - pby * sp
+    ry = pbx * sp + pby * cp
+    rx, rz = u * ct, -u * st
+    dx, dy, dz = y0 + rx - bx0, ry - by0, y1 + rz
+    q2 = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv = 1.0 / q2
+    zx, zy, zz = dx * inv, dy * inv, dz * inv
+    j2 = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
+    u = pcx * cp - pcy * sp
+    ry = pcx * sp + pcy * cp
+    rx, rz = u * ct, -u * st
+    dx, dy, dz = y0 + rx - cx0, ry - cy0, y1 + rz
+    q3 = math.sqrt(dx * dx + dy * dy + dz * dz)
+    inv = 1.0 / q3
+    zx, zy, zz = dx * inv, dy * inv, dz * inv
+    j3 = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
+    dx = y0 - ds
+    q4 = math.sqrt(dx * dx + y1 * y1)
+    return [q1, q2, q3, q4], [j1, j2, j3, [dx / q4, y1 / q4, 0.0, 0.0]]
 
 
 def lengths_and_jacobian_floats(
@@ -507,24 +518,47 @@ def _adj_rows23_det(jd: list) -> tuple[list, list, float]:
     return a, b, det
 
 
+def _det_scalar(jd: list) -> float:
+    """det J_D alone, by the expression of _adj_rows23_det (forward kinematics needs only its sign)."""
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, _, _) = jd
+    x02, x03 = b0 * c2 - b2 * c0, b0 * c3 - b3 * c0
+    x12, x13, x23 = b1 * c2 - b2 * c1, b1 * c3 - b3 * c1, b2 * c3 - b3 * c2
+    return -d0 * (a1 * x23 - a2 * x13 + a3 * x12) + d1 * (a0 * x23 - a2 * x03 + a3 * x02)
+
+
 def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
     """IK, J_D, det J_D and the six Omega_ij at one pose, as plain-float arithmetic (the tick's path)."""
     y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
     q, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
-    a, b, det = _adj_rows23_det(jd)
-    om = [0.0] * 6
-    best, best_k = math.inf, 0
-    for k, (i, j) in enumerate(OMEGA_PAIRS):
-        if (a[i] == 0.0 and b[i] == 0.0) or (a[j] == 0.0 and b[j] == 0.0):
-            om[k] = math.nan
-            val = 0.0
-        else:
-            val = om[k] = math.degrees(math.atan2(abs(a[i] * b[j] - b[i] * a[j]), abs(a[i] * a[j] + b[i] * b[j])))
-        if val < best:
-            best, best_k = val, k
+    (a0, a1, a2, a3), (b0, b1, b2, b3), det = _adj_rows23_det(jd)
+    # The six pairs unrolled in the order 12 13 14 23 24 34; a pure-translation OTS (a zero (a, b)
+    # column) gives NaN in every pair it is in, and counts as 0 for the minimum.
+    z0, z1, z2, z3 = a0 == 0.0 and b0 == 0.0, a1 == 0.0 and b1 == 0.0, a2 == 0.0 and b2 == 0.0, a3 == 0.0 and b3 == 0.0
+    zero = (z0 or z1, z0 or z2, z0 or z3, z1 or z2, z1 or z3, z2 or z3)
+    deg, atan2, nan = math.degrees, math.atan2, math.nan
+    om = [
+        nan if zero[0] else deg(atan2(abs(a0 * b1 - b0 * a1), abs(a0 * a1 + b0 * b1))),
+        nan if zero[1] else deg(atan2(abs(a0 * b2 - b0 * a2), abs(a0 * a2 + b0 * b2))),
+        nan if zero[2] else deg(atan2(abs(a0 * b3 - b0 * a3), abs(a0 * a3 + b0 * b3))),
+        nan if zero[3] else deg(atan2(abs(a1 * b2 - b1 * a2), abs(a1 * a2 + b1 * b2))),
+        nan if zero[4] else deg(atan2(abs(a1 * b3 - b1 * a3), abs(a1 * a3 + b1 * b3))),
+        nan if zero[5] else deg(atan2(abs(a2 * b3 - b2 * a3), abs(a2 * a3 + b2 * b3))),
+    ]
+    if True in zero or (best := min(om)) != best:
+        # a zero column (counts as 0), or NaN first in the list (which min() would return): the first
+        # smallest by hand
+        best, best_k = math.inf, 0
+        for k in range(6):
+            val = 0.0 if zero[k] else om[k]
+            if val < best:
+                best, best_k = val, k
+    else:
+        best_k = om.index(best)  # the first smallest, as the loop finds it
+    (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23), j3 = jd
     return PoseIndices(
         q=np.array(q),
-        jd=np.array(jd),
+        # from a flat list: a nested one costs numpy twice as much to convert
+        jd=np.array([j00, j01, j02, j03, j10, j11, j12, j13, j20, j21, j22, j23, *j3]).reshape(4, 4),
         det_jd=det,
         omega_deg=np.array(om),
         omega_min_deg=best,
@@ -538,24 +572,72 @@ def omega_min_at(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> float:
     return _omega_min_scalar(y0, y1, y2, y3, geom._scalars)
 
 
-def omega_min_many(poses: Array, geom: Geometry = PAPER_GEOMETRY) -> list[float]:
-    """omega_min_at for each row of a small (K, 4) array of poses."""
+def omega_min_many(poses: list[list[float]], geom: Geometry = PAPER_GEOMETRY) -> list[float]:
+    """omega_min_at for each of a few poses given as plain (y0, y1, y2, y3) rows."""
     g = geom._scalars
-    return [_omega_min_scalar(y0, y1, y2, y3, g) for y0, y1, y2, y3 in poses.tolist()]
+    return [_omega_min_scalar(y0, y1, y2, y3, g) for y0, y1, y2, y3 in poses]
 
 
 def _omega_min_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ...]) -> float:
-    _, jd = _ik_jd_scalar(y0, y1, y2, y3, g)
-    a, b, _ = _adj_rows23_det(jd)
-    # the smallest angle is the smallest |cross| / |dot|: one atan2 at the end
+    """Omega_min alone: IK, J_D and rows 2, 3 of its adjugate fused, with two exact shortcuts.
+
+    J_D's rows enter unnormalised (the limb vectors d_i, not z_i = d_i / q_i): that scales column i of
+    J_D^-1, so the OTS (a_i, b_i), by q_i > 0 and leaves every angle as it is, without the four square
+    roots and divisions (the same values to 1e-13 deg).  Each column's sign is dropped too (the folding
+    into [0, 90] deg takes |cross| and |dot|).
+    """
+    ax0, bx0, by0, cx0, cy0, ds, pax, pbx, pby, pcx, pcy = g
+    ct, st, cp, sp = math.cos(y2), math.sin(y2), math.cos(y3), math.sin(y3)
+    # J_D rows (unnormalised) of the UPS limbs A, B, C and of the RPU limb D = (y0 - d_s, y1, 0, 0)
+    u = pax * cp
+    ry = pax * sp
+    rx, rz = u * ct, -u * st
+    dx, dy, dz = y0 + rx - ax0, ry, y1 + rz
+    a0, a1, a2, a3 = dx, dz, rz * dx - rx * dz, (ry * dz - rz * dy) * st + (rx * dy - ry * dx) * ct
+    u = pbx * cp - pby * sp
+    ry = pbx * sp + pby * cp
+    rx, rz = u * ct, -u * st
+    dx, dy, dz = y0 + rx - bx0, ry - by0, y1 + rz
+    b0, b1, b2, b3 = dx, dz, rz * dx - rx * dz, (ry * dz - rz * dy) * st + (rx * dy - ry * dx) * ct
+    u = pcx * cp - pcy * sp
+    ry = pcx * sp + pcy * cp
+    rx, rz = u * ct, -u * st
+    dx, dy, dz = y0 + rx - cx0, ry - cy0, y1 + rz
+    c0, c1, c2, c3 = dx, dz, rz * dx - rx * dz, (ry * dz - rz * dy) * st + (rx * dy - ry * dx) * ct
+    d0 = y0 - ds
+    # the (theta, psi) rows of adj(J_D) by column, as in _adj_rows23_det
+    x01, x02, x03 = b0 * c1 - b1 * c0, b0 * c2 - b2 * c0, b0 * c3 - b3 * c0
+    x12, x13 = b1 * c2 - b2 * c1, b1 * c3 - b3 * c1
+    u02, u03, u12, u13 = a0 * c2 - a2 * c0, a0 * c3 - a3 * c0, a1 * c2 - a2 * c1, a1 * c3 - a3 * c1
+    w02, w03, w12, w13 = a0 * b2 - a2 * b0, a0 * b3 - a3 * b0, a1 * b2 - a2 * b1, a1 * b3 - a3 * b1
+    p0, q0 = d0 * x13 - y1 * x03, d0 * x12 - y1 * x02
+    p1, q1 = d0 * u13 - y1 * u03, d0 * u12 - y1 * u02
+    p2, q2 = d0 * w13 - y1 * w03, d0 * w12 - y1 * w02
+    p3, q3 = a0 * x13 - a1 * x03 + a3 * x01, a0 * x12 - a1 * x02 + a2 * x01
+    # A pure-translation OTS (a zero column) makes Omega 0 whichever pair it is in.
+    if (p0 == 0.0 and q0 == 0.0) or (p1 == 0.0 and q1 == 0.0) or (p2 == 0.0 and q2 == 0.0) or (p3 == 0.0 and q3 == 0.0):
+        return 0.0
+    # The smallest angle is the smallest |cross| / |dot|, compared cross-multiplied in the pair order
+    # 12 13 14 23 24 34 (unrolled: the pair loop's indexing cost as much as its arithmetic); one atan2.
     best_c, best_d = 1.0, 0.0
-    for i, j in OMEGA_PAIRS:
-        ai, bi, aj, bj = a[i], b[i], a[j], b[j]
-        if (ai == 0.0 and bi == 0.0) or (aj == 0.0 and bj == 0.0):
-            return 0.0
-        c, d = abs(ai * bj - bi * aj), abs(ai * aj + bi * bj)
-        if c * best_d < best_c * d:
-            best_c, best_d = c, d
+    c, d = abs(p0 * q1 - q0 * p1), abs(p0 * p1 + q0 * q1)
+    if c * best_d < best_c * d:
+        best_c, best_d = c, d
+    c, d = abs(p0 * q2 - q0 * p2), abs(p0 * p2 + q0 * q2)
+    if c * best_d < best_c * d:
+        best_c, best_d = c, d
+    c, d = abs(p0 * q3 - q0 * p3), abs(p0 * p3 + q0 * q3)
+    if c * best_d < best_c * d:
+        best_c, best_d = c, d
+    c, d = abs(p1 * q2 - q1 * p2), abs(p1 * p2 + q1 * q2)
+    if c * best_d < best_c * d:
+        best_c, best_d = c, d
+    c, d = abs(p1 * q3 - q1 * p3), abs(p1 * p3 + q1 * q3)
+    if c * best_d < best_c * d:
+        best_c, best_d = c, d
+    c, d = abs(p2 * q3 - q2 * p3), abs(p2 * p3 + q2 * q3)
+    if c * best_d < best_c * d:
+        best_c, best_d = c, d
     return math.degrees(math.atan2(best_c, best_d))
 
 
@@ -576,18 +658,22 @@ def forward_kinematics(
     assembly mode).  ``tol_m`` = 1e-13 m keeps |y error| near 1e-12 at cond(J_D) ~ 30; angles are
     returned wrapped into (-pi, pi].
     """
-    qv = [float(v) for v in np.asarray(q, dtype=float).ravel()]
-    yv = [float(v) for v in np.asarray(guess, dtype=float).ravel()]
+    qv = np.asarray(q, dtype=float).ravel().tolist()
+    yv = np.asarray(guess, dtype=float).ravel().tolist()
     if len(qv) != 4 or len(yv) != 4:
         raise ValueError("forward kinematics takes 4 lengths and a 4-coordinate guess")
-    if not all(math.isfinite(v) for v in qv + yv):
+    if not all(map(math.isfinite, qv + yv)):
         raise FKError("lengths and guess must be finite numbers")
     g = geom._scalars
+    q0, q1, q2, q3 = qv
+    isfinite = math.isfinite
     qk, jd = _ik_jd_scalar(*yv, g)
-    det0 = _adj_rows23_det(jd)[2]
+    det0 = _det_scalar(jd)
     for it in range(max_iter + 1):
-        res = [qk[i] - qv[i] for i in range(4)]
-        if max(abs(v) for v in res) < tol_m:
+        # the Newton step unrolled over the 4 coordinates (this runs every tick, warm-started)
+        k0, k1, k2, k3 = qk
+        r0, r1, r2, r3 = k0 - q0, k1 - q1, k2 - q2, k3 - q3
+        if max(abs(r0), abs(r1), abs(r2), abs(r3)) < tol_m:
             yv[2] = math.remainder(yv[2], 2.0 * math.pi)
             yv[3] = math.remainder(yv[3], 2.0 * math.pi)
             if yv[1] <= 0.0 or abs(yv[2]) >= math.pi / 2 or abs(yv[3]) >= math.pi / 2:
@@ -595,7 +681,7 @@ def forward_kinematics(
                     "forward kinematics converged to a mirror solution that is not a pose of the robot "
                     f"(zm {yv[1]:.3f} m, theta {yv[2]:.3f} rad, psi {yv[3]:.3f} rad)"
                 )
-            det = _adj_rows23_det(jd)[2]
+            det = _det_scalar(jd)
             if det * det0 <= 0.0:
                 raise FKError(
                     f"forward kinematics converged into another assembly mode (det J_D {det:+.4g}, guess {det0:+.4g})"
@@ -604,13 +690,15 @@ def forward_kinematics(
         if it == max_iter:
             break
         try:
-            step = solve4(jd, res)
+            s0, s1, s2, s3 = solve4(jd, [r0, r1, r2, r3])
         except ZeroDivisionError:
             raise FKError("forward kinematics met a singular J_D (Type II singularity)") from None
-        yv = [yv[i] - step[i] for i in range(4)]
-        if not all(math.isfinite(v) for v in yv):
+        y0, y1, y2, y3 = yv
+        y0, y1, y2, y3 = y0 - s0, y1 - s1, y2 - s2, y3 - s3
+        yv = [y0, y1, y2, y3]
+        if not (isfinite(y0) and isfinite(y1) and isfinite(y2) and isfinite(y3)):
             break
-        qk, jd = _ik_jd_scalar(*yv, g)
+        qk, jd = _ik_jd_scalar(y0, y1, y2, y3, g)
     raise FKError(f"forward kinematics did not converge to {tol_m:g} m in {max_iter} iterations")
 
 

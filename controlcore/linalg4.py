@@ -1,36 +1,75 @@
-"""4x4 linear algebra in plain floats: below numpy's per-call overhead for the tick and the plant."""
+"""4x4 linear algebra in plain floats: below numpy's per-call overhead for the tick and the plant.
+
+Both solvers are unrolled: on 4x4, index loops cost more than the arithmetic.
+"""
 
 from __future__ import annotations
 
 import math
 
-__all__ = ["solve4", "solve_spd4"]
+__all__ = ["solve4", "solve_spd4", "solve_spd4_upper"]
 
 
 def solve4(m: list, r: list) -> list:
-    """Solve m x = r for a 4x4 system by Gaussian elimination with partial pivoting (plain floats)."""
-    a = [m[0] + [r[0]], m[1] + [r[1]], m[2] + [r[2]], m[3] + [r[3]]]
-    for c in range(4):
-        p, best = c, abs(a[c][c])
-        for k in range(c + 1, 4):
-            v = abs(a[k][c])
-            if v > best:
-                p, best = k, v
-        if best == 0.0:
-            raise ZeroDivisionError
-        if p != c:
-            a[c], a[p] = a[p], a[c]
-        piv = a[c]
-        inv = 1.0 / piv[c]
-        for k in range(c + 1, 4):
-            rk = a[k]
-            f = rk[c] * inv
-            for j in range(c + 1, 5):
-                rk[j] -= f * piv[j]
-    x3 = a[3][4] / a[3][3]
-    x2 = (a[2][4] - a[2][3] * x3) / a[2][2]
-    x1 = (a[1][4] - a[1][2] * x2 - a[1][3] * x3) / a[1][1]
-    x0 = (a[0][4] - a[0][1] * x1 - a[0][2] * x2 - a[0][3] * x3) / a[0][0]
+    """Solve m x = r for a 4x4 system by Gaussian elimination with partial pivoting (plain floats).
+
+    The pivot is the first largest |entry| of its column; raises ZeroDivisionError when it is exactly 0.
+    """
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = m
+    ra, rb, rc, rd = r
+    # column 0: the pivot row swapped into row a, then eliminated from rows b, c, d (with the rhs)
+    p, best = 0, abs(a0)
+    if abs(b0) > best:
+        p, best = 1, abs(b0)
+    if abs(c0) > best:
+        p, best = 2, abs(c0)
+    if abs(d0) > best:
+        p, best = 3, abs(d0)
+    if best == 0.0:
+        raise ZeroDivisionError
+    if p == 1:
+        a0, a1, a2, a3, ra, b0, b1, b2, b3, rb = b0, b1, b2, b3, rb, a0, a1, a2, a3, ra
+    elif p == 2:
+        a0, a1, a2, a3, ra, c0, c1, c2, c3, rc = c0, c1, c2, c3, rc, a0, a1, a2, a3, ra
+    elif p == 3:
+        a0, a1, a2, a3, ra, d0, d1, d2, d3, rd = d0, d1, d2, d3, rd, a0, a1, a2, a3, ra
+    inv = 1.0 / a0
+    f = b0 * inv
+    b1, b2, b3, rb = b1 - f * a1, b2 - f * a2, b3 - f * a3, rb - f * ra
+    f = c0 * inv
+    c1, c2, c3, rc = c1 - f * a1, c2 - f * a2, c3 - f * a3, rc - f * ra
+    f = d0 * inv
+    d1, d2, d3, rd = d1 - f * a1, d2 - f * a2, d3 - f * a3, rd - f * ra
+    # column 1 on rows b, c, d
+    p, best = 1, abs(b1)
+    if abs(c1) > best:
+        p, best = 2, abs(c1)
+    if abs(d1) > best:
+        p, best = 3, abs(d1)
+    if best == 0.0:
+        raise ZeroDivisionError
+    if p == 2:
+        b1, b2, b3, rb, c1, c2, c3, rc = c1, c2, c3, rc, b1, b2, b3, rb
+    elif p == 3:
+        b1, b2, b3, rb, d1, d2, d3, rd = d1, d2, d3, rd, b1, b2, b3, rb
+    inv = 1.0 / b1
+    f = c1 * inv
+    c2, c3, rc = c2 - f * b2, c3 - f * b3, rc - f * rb
+    f = d1 * inv
+    d2, d3, rd = d2 - f * b2, d3 - f * b3, rd - f * rb
+    # column 2 on rows c, d; then column 3
+    if abs(d2) > abs(c2):
+        c2, c3, rc, d2, d3, rd = d2, d3, rd, c2, c3, rc
+    if c2 == 0.0:
+        raise ZeroDivisionError
+    f = d2 * (1.0 / c2)
+    d3, rd = d3 - f * c3, rd - f * rc
+    if d3 == 0.0:
+        raise ZeroDivisionError
+    x3 = rd / d3
+    x2 = (rc - c3 * x3) / c2
+    x1 = (rb - b2 * x2 - b3 * x3) / b1
+    x0 = (ra - a1 * x1 - a2 * x2 - a3 * x3) / a0
     return [x0, x1, x2, x3]
 
 
@@ -40,6 +79,27 @@ def solve_spd4(m: list, r: list) -> list:
     Only the upper triangle of m is read.  Raises ValueError if m is not positive definite.
     """
     (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = m
+    r0, r1, r2, r3 = r
+    return solve_spd4_upper(m00, m01, m02, m03, m11, m12, m13, m22, m23, m33, r0, r1, r2, r3)
+
+
+def solve_spd4_upper(
+    m00: float,
+    m01: float,
+    m02: float,
+    m03: float,
+    m11: float,
+    m12: float,
+    m13: float,
+    m22: float,
+    m23: float,
+    m33: float,
+    r0: float,
+    r1: float,
+    r2: float,
+    r3: float,
+) -> list:
+    """solve_spd4 on the upper triangle and right-hand side as floats (the plant: no lists to build)."""
     if m00 <= 0.0:
         raise ValueError("matrix is not positive definite")
     l00 = math.sqrt(m00)
@@ -58,10 +118,10 @@ def solve_spd4(m: list, r: list) -> list:
     if d3 <= 0.0:
         raise ValueError("matrix is not positive definite")
     l33 = math.sqrt(d3)
-    z0 = r[0] / l00
-    z1 = (r[1] - l10 * z0) / l11
-    z2 = (r[2] - l20 * z0 - l21 * z1) / l22
-    z3 = (r[3] - l30 * z0 - l31 * z1 - l32 * z2) / l33
+    z0 = r0 / l00
+    z1 = (r1 - l10 * z0) / l11
+    z2 = (r2 - l20 * z0 - l21 * z1) / l22
+    z3 = (r3 - l30 * z0 - l31 * z1 - l32 * z2) / l33
     x3 = z3 / l33
     x2 = (z2 - l32 * x3) / l22
     x1 = (z1 - l21 * x2 - l31 * x3) / l11

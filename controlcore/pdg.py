@@ -63,13 +63,13 @@ class PDGController:
         self.body = body or BodyParams()
         self.geom = geom
         self.gravity = gravity
-        self._kp = np.array(self.gains.kp_n_per_m)
-        self._kd = np.array(self.gains.kd_n_s_per_m)
-        self._q_prev: Array | None = None
+        self._kp = list(self.gains.kp_n_per_m)
+        self._kd = list(self.gains.kd_n_s_per_m)
+        self._q_prev: list[float] | None = None
 
     def reset(self, q_meas: ArrayLike) -> None:
         """Seed the velocity estimate from a measured q (zero velocity)."""
-        self._q_prev = np.array(q_meas, dtype=float)
+        self._q_prev = np.asarray(q_meas, dtype=float).tolist()
 
     def gravity_term(self, y: ArrayLike, jd: Array | None = None) -> Array:
         """G(y) [N]: actuator forces that balance the model's gravity at pose y (J_D at y may be given)."""
@@ -81,12 +81,34 @@ class PDGController:
         self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike, jd: Array | None = None
     ) -> Array:
         """Actuator forces [N] for one control period, saturated to +-tau_max_n."""
-        q = np.asarray(q_meas, dtype=float)
-        if self._q_prev is None:
-            self._q_prev = q.copy()
-        qd = (q - self._q_prev) / self.gains.dt_s
-        self._q_prev = q.copy()
-        tau = self._kp * (np.asarray(q_ref) - q) + self._kd * (np.asarray(qd_ref) - qd)
+        q_ref, qd_ref, q = (np.asarray(a, dtype=float).tolist() for a in (q_ref, qd_ref, q_meas))
+        return np.array(self.command_floats(q_ref, qd_ref, q, y_meas, jd))
+
+    def command_floats(
+        self, q_ref: list[float], qd_ref: list[float], q: list[float], y_meas: ArrayLike, jd: Array | None = None
+    ) -> list[float]:
+        """``command`` with the lengths as plain lists (the tick's path).
+
+        Unrolled over the 4 actuators: a fifth of the cost of the array expressions, in their order.
+        """
+        q_prev = q if self._q_prev is None else self._q_prev
+        self._q_prev = q
+        dt, lim = self.gains.dt_s, self.gains.tau_max_n
+        (k0, k1, k2, k3), (c0, c1, c2, c3) = self._kp, self._kd
+        r0, r1, r2, r3 = q_ref
+        s0, s1, s2, s3 = qd_ref
+        x0, x1, x2, x3 = q
+        p0, p1, p2, p3 = q_prev
+        t0 = k0 * (r0 - x0) + c0 * (s0 - (x0 - p0) / dt)
+        t1 = k1 * (r1 - x1) + c1 * (s1 - (x1 - p1) / dt)
+        t2 = k2 * (r2 - x2) + c2 * (s2 - (x2 - p2) / dt)
+        t3 = k3 * (r3 - x3) + c3 * (s3 - (x3 - p3) / dt)
         if self.gravity:
-            tau += self.gravity_term(y_meas, jd)
-        return np.clip(tau, -self.gains.tau_max_n, self.gains.tau_max_n)
+            g0, g1, g2, g3 = self.gravity_term(y_meas, jd).tolist()
+            t0, t1, t2, t3 = t0 + g0, t1 + g1, t2 + g2, t3 + g3
+        return [
+            -lim if t0 < -lim else lim if t0 > lim else t0,
+            -lim if t1 < -lim else lim if t1 > lim else t1,
+            -lim if t2 < -lim else lim if t2 > lim else t2,
+            -lim if t3 < -lim else lim if t3 > lim else t3,
+        ]

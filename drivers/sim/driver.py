@@ -24,7 +24,6 @@ from numpy.typing import ArrayLike, NDArray
 
 from controlcore.dynamics import pose_to_platform_wrench
 from controlcore.interfaces import PoseSample, WrenchSample
-from controlcore.kinematics import lengths_and_jacobian
 from drivers.sim.patient import Patient, PatientSpec
 from drivers.sim.plant import Plant, PlantParams
 
@@ -79,11 +78,11 @@ class SimRobot:
         self._plant = Plant(self.config.plant, y0)
         self._patient = Patient(patient or PatientSpec(), y0)
         self._rng = np.random.default_rng(seed)
-        self._tau = np.zeros(4)
+        self._tau = [0.0] * 4  # the held command, plain floats for the plant
         self._enabled = False
         self._plant.set_brake(True)
         c = self.config
-        self._mocap_sigma = np.array(c.mocap_noise)
+        self._mocap_sigma = list(c.mocap_noise)
         self._ft_sigma = np.array(c.ft_noise)
         self._ft_bias = self._rng.uniform(-1.0, 1.0, 6) * np.repeat(c.ft_bias_max, 3)
         self._ft_tare = np.zeros(6)
@@ -94,7 +93,7 @@ class SimRobot:
         self._q_target: Array | None = None
         self._wrench_last: WrenchSample | None = None
         self._w_patient = [0.0, 0.0, 0.0, 0.0]
-        self._sample_sensors()
+        self._sample_mocap()
 
     @property
     def time_s(self) -> float:
@@ -105,35 +104,38 @@ class SimRobot:
         n = round(dt_s / self.config.plant.step_s)
         if n < 1 or abs(n * self.config.plant.step_s - dt_s) > 1e-9:
             raise ValueError(f"dt_s = {dt_s} s is not a whole number of {self.config.plant.step_s} s plant steps")
-        plant = self._plant
-        tau = [0.0] * 4 if plant.braked else self._tau.tolist()
+        plant, patient = self._plant, self._patient
+        tau = [0.0] * 4 if plant.braked else self._tau
+        servo = self._q_target is not None and not plant.braked
         for _ in range(n):
-            if self._q_target is not None and not plant.braked:
+            if servo:
                 tau = self._position_servo()
-            self._w_patient = self._patient.force(plant.t_s, plant._y, plant._v)
+            self._w_patient = patient.force(plant.t_s, plant._y, plant._v)
             plant.step(tau, self._w_patient)
-            self._sample_sensors()
+            # Only the motion capture samples on its own clock; the F/T (1 kHz and faster on the real
+            # box) is read as its latest sample, drawn when read.
+            if plant.t_s + 1e-12 >= self._next_mocap:
+                self._sample_mocap()
 
     def _position_servo(self) -> list[float]:
         # The drives' own position loop, at the plant rate: PD on the lengths, saturated like any command.
-        q, jd = lengths_and_jacobian(self._plant.y, self.config.plant.geom)
+        q, jd = (np.array(a) for a in self._plant.kinematics())
         qd = jd @ self._plant.yd
         tau = self.config.drive_kp_n_per_m * (self._q_target - q) - self.config.drive_kd_n_s_per_m * qd
         limit = self.config.plant.tau_max_n
         return np.clip(tau, -limit, limit).tolist()
 
-    def _sample_sensors(self) -> None:
-        # Only the motion capture samples on its own clock; the F/T (1 kHz and faster on the real box)
-        # is read as its latest sample, drawn when read.
+    def _sample_mocap(self) -> None:
         plant = self._plant
-        if plant.t_s + 1e-12 >= self._next_mocap:
-            self._next_mocap += self._mocap_period
-            if self.faults.pose_frozen:
-                return
-            y = plant.y + self._rng.normal(0.0, 1.0, 4) * self._mocap_sigma
-            if self.faults.pose_nan:
-                y = np.full(4, np.nan)
-            self._pose = PoseSample(plant.t_s, y)
+        self._next_mocap += self._mocap_period
+        if self.faults.pose_frozen:
+            return
+        n0, n1, n2, n3 = self._rng.normal(0.0, 1.0, 4).tolist()
+        (s0, s1, s2, s3), (y0, y1, y2, y3) = self._mocap_sigma, plant._y
+        y = np.array([y0 + n0 * s0, y1 + n1 * s1, y2 + n2 * s2, y3 + n3 * s3])
+        if self.faults.pose_nan:
+            y = np.full(4, np.nan)
+        self._pose = PoseSample(plant.t_s, y)
 
     # PoseSource
     def read_pose(self) -> PoseSample:
@@ -142,7 +144,7 @@ class SimRobot:
     # WrenchSource
     def _wrench_raw(self) -> Array:
         return (
-            pose_to_platform_wrench(self._w_patient, self._plant.y)
+            pose_to_platform_wrench(self._w_patient, self._plant._y)
             + self._ft_bias
             + self._rng.normal(0.0, 1.0, 6) * self._ft_sigma
         )
@@ -160,22 +162,28 @@ class SimRobot:
 
     # Actuators
     def read_positions(self) -> Array:
-        q = lengths_and_jacobian(self._plant.y, self.config.plant.geom)[0]
         if self.faults.encoder_nan:
             return np.full(4, np.nan)
+        (q0, q1, q2, q3), (o0, o1, o2, o3) = self._plant.kinematics()[0], self.faults.encoder_offset_m
         res = self.config.encoder_resolution_m
-        return np.round((q + np.asarray(self.faults.encoder_offset_m)) / res) * res
+        c0, c1, c2, c3 = (q0 + o0) / res, (q1 + o1) / res, (q2 + o2) / res, (q3 + o3) / res
+        isfinite = math.isfinite
+        if not (isfinite(c0) and isfinite(c1) and isfinite(c2) and isfinite(c3)):
+            return np.round(np.array([c0, c1, c2, c3])) * res  # a diverged plant: round() would raise on NaN
+        # round() rounds half to even as np.round does, so the counts are the same
+        return np.array([round(c0) * res, round(c1) * res, round(c2) * res, round(c3) * res])
 
     def command_force(self, tau_n: Array) -> Array:
         tau = np.asarray(tau_n, dtype=float)
-        if tau.shape != (4,) or not np.all(np.isfinite(tau)):
+        values = tau.tolist()
+        if tau.shape != (4,) or not all(map(math.isfinite, values)):
             raise ValueError("an actuator command is 4 finite forces in N")
         if not self._enabled:
             return np.zeros(4)
         self._q_target = None
         limit = self.config.plant.tau_max_n
-        self._tau = np.clip(tau, -limit, limit)
-        return self._tau.copy()
+        self._tau = [-limit if t < -limit else limit if t > limit else t for t in values]
+        return np.array(self._tau)
 
     def command_position(self, q_m: Array) -> Array:
         """Position mode: the drives servo the lengths to q_m [m] (clipped to the actuator ranges)."""
@@ -194,14 +202,14 @@ class SimRobot:
 
     def brake(self) -> None:
         self._enabled = False
-        self._tau = np.zeros(4)
+        self._tau = [0.0] * 4
         self._q_target = None
         self._plant.set_brake(True)
 
     def fault(self) -> str | None:
-        stops = np.flatnonzero(self._plant.end_stop)
-        if stops.size:
-            return f"actuator {int(stops[0]) + 1} is at its end stop"
+        for i, stop in enumerate(self._plant.end_stop):
+            if stop:
+                return f"actuator {i + 1} is at its end stop"
         return None
 
     def ground_truth(self) -> tuple[Array, Array]:

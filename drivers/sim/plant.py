@@ -36,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from controlcore.dynamics import BodyParams, gravity_force, mass_matrix
 from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian_floats
-from controlcore.linalg4 import solve_spd4
+from controlcore.linalg4 import solve_spd4_upper
 
 __all__ = ["Plant", "PlantParams"]
 
@@ -83,8 +83,8 @@ class PlantParams:
 class Plant:
     """The plant's true state; only the simulated driver may read it.
 
-    The step runs in plain floats: at 4 DOFs numpy's per-call overhead would cost more than the
-    arithmetic, and the plant takes ten steps per control period.
+    The step runs in plain floats, unrolled: at 4 DOFs numpy's per-call overhead would cost more than
+    the arithmetic, and the plant takes ten steps per control period.
     """
 
     def __init__(self, params: PlantParams, y0: ArrayLike) -> None:
@@ -97,8 +97,17 @@ class Plant:
         self._steps = 0
         self._q_lo = [v - params.end_stop_margin_m for v in params.geom.q_min]
         self._q_hi = [v + params.end_stop_margin_m for v in params.geom.q_max]
+        h = params.step_s
+        # Joint-space diagonal terms (inertia + h damping + h^2 stiffness) of a free, a braked and an
+        # end-stopped actuator, constant for the run.
+        self._w_free = params.actuator_inertia_kg + h * params.actuator_friction_n_s_per_m
+        kb = params.brake_stiffness_n_per_m
+        self._w_brake = self._w_free + h * params.brake_damping_n_s_per_m + h * h * kb
+        self._w_stop = h * params.end_stop_damping_n_s_per_m + h * h * params.end_stop_stiffness_n_per_m
+        self._h_damp = [h * d for d in params.platform_damping]
         self._refresh_body()
         self.end_stop = [False, False, False, False]
+        self._qj: tuple[list[float], list[list[float]]] | None = None  # kinematics() at the current pose
 
     @property
     def y(self) -> Array:
@@ -111,14 +120,26 @@ class Plant:
         return np.array(self._v)
 
     def _refresh_body(self) -> None:
-        m_y = mass_matrix(self._y, self.p.body)
-        self._m_y = m_y.tolist()
-        self._m_yd = (m_y + self.p.step_s * np.diag(self.p.platform_damping)).tolist()
+        m_y = mass_matrix(self._y, self.p.body).tolist()
+        self._m_y = [v for row in m_y for v in row]  # flat, unpacked at once by the step
+        # the upper triangle of M_y + h D_y (D_y diagonal), by rows
+        hd0, hd1, hd2, hd3 = self._h_damp
+        (m00, m01, m02, m03), (_, m11, m12, m13), (_, _, m22, m23), (_, _, _, m33) = m_y
+        self._m_yd = (m00 + hd0, m01, m02, m03, m11 + hd1, m12, m13, m22 + hd2, m23, m33 + hd3)
         self._w_g = gravity_force(self._y, self.p.body).tolist()
+
+    def kinematics(self) -> tuple[list[float], list[list[float]]]:
+        """q [m] and J_D at the current pose, plain lists not to be modified.
+
+        Computed once per pose: the encoders read it and the next step reuses it.
+        """
+        if self._qj is None:
+            self._qj = lengths_and_jacobian_floats(*self._y, self.p.geom)
+        return self._qj
 
     def set_brake(self, on: bool) -> None:
         if on and not self.braked:
-            self._q_lock = lengths_and_jacobian_floats(*self._y, self.p.geom)[0]
+            self._q_lock = self.kinematics()[0]
         self.braked = on
 
     def step(self, tau_n: list[float], w_ext: list[float]) -> None:
@@ -127,53 +148,69 @@ class Plant:
         if self._steps % p.body_update_steps == 0:
             self._refresh_body()
         self._steps += 1
-        y, v = self._y, self._v
-        q, jd = lengths_and_jacobian_floats(y[0], y[1], y[2], y[3], p.geom)
-        # Joint-space diagonal terms w (inertia + h damping + h^2 stiffness) and forces f, per actuator.
-        w0 = p.actuator_inertia_kg + h * p.actuator_friction_n_s_per_m
+        y0, y1, y2, y3 = self._y
+        v0, v1, v2, v3 = self._v
+        qj = self._qj  # kinematics(), inlined
+        q, jd = qj if qj is not None else lengths_and_jacobian_floats(y0, y1, y2, y3, p.geom)
+        # Rows of J_D per actuator; the RPU limb's row is (d0, d1, 0, 0), and its zero terms are left out
+        # below (adding them would change nothing but the sign of a zero).
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, _, _) = jd
+        # Joint-space diagonal terms w and forces f per actuator.
         if self.braked:
-            kb = p.brake_stiffness_n_per_m
-            w = [w0 + h * p.brake_damping_n_s_per_m + h * h * kb] * 4
-            f = [-kb * (q[i] - self._q_lock[i]) for i in range(4)]
+            kb, lock = p.brake_stiffness_n_per_m, self._q_lock
+            wa = wb = wc = wd = self._w_brake
+            f = [-kb * (q[i] - lock[i]) for i in range(4)]
         else:
-            w = [w0] * 4
-            f = [float(t) for t in tau_n]
-        ks = p.end_stop_stiffness_n_per_m
-        for i in range(4):
-            over = (
-                q[i] - self._q_hi[i] if q[i] > self._q_hi[i] else q[i] - self._q_lo[i] if q[i] < self._q_lo[i] else 0.0
-            )
-            self.end_stop[i] = over != 0.0
-            if over != 0.0:
-                w[i] += h * p.end_stop_damping_n_s_per_m + h * h * ks
-                f[i] -= ks * over
+            wa = wb = wc = wd = self._w_free
+            f = list(map(float, tau_n))
+        q0, q1, q2, q3 = q
+        (lo0, lo1, lo2, lo3), (hi0, hi1, hi2, hi3) = lo, hi = self._q_lo, self._q_hi
+        if lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2 and lo3 <= q3 <= hi3:
+            if True in self.end_stop:
+                self.end_stop = [False, False, False, False]
+        else:
+            w = [wa, wb, wc, wd]
+            ks = p.end_stop_stiffness_n_per_m
+            for i in range(4):
+                over = q[i] - hi[i] if q[i] > hi[i] else q[i] - lo[i] if q[i] < lo[i] else 0.0
+                self.end_stop[i] = over != 0.0
+                if over != 0.0:
+                    w[i] += self._w_stop
+                    f[i] -= ks * over
+            wa, wb, wc, wd = w
+        fa, fb, fc, fd = f
         m_act = p.actuator_inertia_kg
         # g_i = m_act (J v)_i + h f_i: the actuators' momentum and impulse, mapped back by J^T below.
-        g = [m_act * (r[0] * v[0] + r[1] * v[1] + r[2] * v[2] + r[3] * v[3]) + h * f[i] for i, r in enumerate(jd)]
-        m_y, m_yd, w_g = self._m_y, self._m_yd, self._w_g
-        j0, j1, j2, j3 = jd
-        w0_, w1_, w2_, w3_ = w
+        ga = m_act * (a0 * v0 + a1 * v1 + a2 * v2 + a3 * v3) + h * fa
+        gb = m_act * (b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3) + h * fb
+        gc = m_act * (c0 * v0 + c1 * v1 + c2 * v2 + c3 * v3) + h * fc
+        gd = m_act * (d0 * v0 + d1 * v1) + h * fd
         # lhs = M_y + h D_y + J^T diag(w) J, symmetric positive definite: the upper triangle suffices.
-        lhs = [[0.0] * 4 for _ in range(4)]
-        for r in range(4):
-            a0, a1, a2, a3 = w0_ * j0[r], w1_ * j1[r], w2_ * j2[r], w3_ * j3[r]
-            row, mrow = lhs[r], m_yd[r]
-            for c in range(r, 4):
-                row[c] = mrow[c] + a0 * j0[c] + a1 * j1[c] + a2 * j2[c] + a3 * j3[c]
-        g0, g1, g2, g3 = g
-        rhs = [
-            m_y[r][0] * v[0]
-            + m_y[r][1] * v[1]
-            + m_y[r][2] * v[2]
-            + m_y[r][3] * v[3]
-            + j0[r] * g0
-            + j1[r] * g1
-            + j2[r] * g2
-            + j3[r] * g3
-            + h * (w_ext[r] + w_g[r])
-            for r in range(4)
-        ]
-        v = solve_spd4(lhs, rhs)
+        m00, m01, m02, m03, m11, m12, m13, m22, m23, m33 = self._m_yd
+        xa, xb, xc, xd = wa * a0, wb * b0, wc * c0, wd * d0
+        l00 = m00 + xa * a0 + xb * b0 + xc * c0 + xd * d0
+        l01 = m01 + xa * a1 + xb * b1 + xc * c1 + xd * d1
+        l02 = m02 + xa * a2 + xb * b2 + xc * c2
+        l03 = m03 + xa * a3 + xb * b3 + xc * c3
+        xa, xb, xc, xd = wa * a1, wb * b1, wc * c1, wd * d1
+        l11 = m11 + xa * a1 + xb * b1 + xc * c1 + xd * d1
+        l12 = m12 + xa * a2 + xb * b2 + xc * c2
+        l13 = m13 + xa * a3 + xb * b3 + xc * c3
+        xa, xb, xc = wa * a2, wb * b2, wc * c2
+        l22 = m22 + xa * a2 + xb * b2 + xc * c2
+        l23 = m23 + xa * a3 + xb * b3 + xc * c3
+        xa, xb, xc = wa * a3, wb * b3, wc * c3
+        l33 = m33 + xa * a3 + xb * b3 + xc * c3
+        # rhs = M_y v + J^T g + h (W_ext + W_g)
+        n00, n01, n02, n03, n10, n11, n12, n13, n20, n21, n22, n23, n30, n31, n32, n33 = self._m_y
+        e0, e1, e2, e3 = map(float, w_ext)  # plain floats whatever the caller passed, like tau
+        w0, w1, w2, w3 = self._w_g
+        rhs0 = n00 * v0 + n01 * v1 + n02 * v2 + n03 * v3 + a0 * ga + b0 * gb + c0 * gc + d0 * gd + h * (e0 + w0)
+        rhs1 = n10 * v0 + n11 * v1 + n12 * v2 + n13 * v3 + a1 * ga + b1 * gb + c1 * gc + d1 * gd + h * (e1 + w1)
+        rhs2 = n20 * v0 + n21 * v1 + n22 * v2 + n23 * v3 + a2 * ga + b2 * gb + c2 * gc + h * (e2 + w2)
+        rhs3 = n30 * v0 + n31 * v1 + n32 * v2 + n33 * v3 + a3 * ga + b3 * gb + c3 * gc + h * (e3 + w3)
+        v0, v1, v2, v3 = v = solve_spd4_upper(l00, l01, l02, l03, l11, l12, l13, l22, l23, l33, rhs0, rhs1, rhs2, rhs3)
         self._v = v
-        self._y = [y[0] + h * v[0], y[1] + h * v[1], y[2] + h * v[2], y[3] + h * v[3]]
+        self._y = [y0 + h * v0, y1 + h * v1, y2 + h * v2, y3 + h * v3]
+        self._qj = None
         self.t_s += h
