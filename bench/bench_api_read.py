@@ -25,8 +25,6 @@ from __future__ import annotations
 import argparse
 import os
 import random
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -40,13 +38,13 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+from _api import login, running_api
 from _record import record
 
 from controlcore.profiles import lab_table
 
 GOAL_MS = 50.0
 PG_ADMIN_URL = os.environ.get("GENU_TEST_PG_ADMIN_URL", "postgresql://postgres@127.0.0.1:5432/test")
-PASSWORD = "bench-password"
 N_PATIENTS, N_PROFILES, N_SCHEDULES = 200, 20, 200
 SURNAMES = ("Souza", "Lima", "Costa", "Pereira", "Almeida", "Ferreira", "Rocha", "Dias", "Nunes", "Ramos")
 ENDPOINTS = (
@@ -58,12 +56,6 @@ ENDPOINTS = (
     "GET /sessions",
     "GET /auth/me",
 )
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextmanager
@@ -101,45 +93,6 @@ def cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-@contextmanager
-def api(database_url: str) -> Iterator[tuple[str, int]]:
-    """``genu api`` on a free port of 127.0.0.1 with a therapist ``bench``; yields its base URL and pid."""
-    genu = str(Path(sys.executable).with_name("genu"))
-    env = os.environ | {"GENU_DATABASE_URL": database_url, "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}"}
-    subprocess.run(
-        [genu, "admin", "create-user", "bench", "--role", "therapist", "--password-stdin"],
-        input=f"{PASSWORD}\n", text=True, env=env, check=True, capture_output=True,
-    )  # fmt: skip
-    port = free_port()
-    server = subprocess.Popen(
-        [genu, "api", "--host", "127.0.0.1", "--port", str(port)],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
-        base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 60.0
-        while True:
-            try:
-                if httpx.get(f"{base}/healthz", timeout=2.0).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline or server.poll() is not None:
-                raise SystemExit("genu api did not start")
-            time.sleep(0.05)
-        yield base, server.pid
-    finally:
-        server.terminate()
-        server.wait(timeout=15)
-
-
-def client(base: str) -> httpx.Client:
-    r = httpx.post(f"{base}/api/v1/auth/login", data={"username": "bench", "password": PASSWORD}, timeout=30.0)
-    r.raise_for_status()
-    headers = {"Authorization": f"Bearer {r.json()['access_token']}"}
-    return httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=30.0)
-
-
 def _ok(r: httpx.Response) -> dict:
     if r.status_code not in (200, 201):
         raise SystemExit(f"{r.request.method} {r.request.url.path}: {r.status_code} {r.text[:300]}")
@@ -150,7 +103,7 @@ def seed(base: str) -> tuple[list[int], list[int]]:
     """Patients, profiles and schedules through the API (8 writers); returns the patient and profile ids."""
     rows = lab_table("T1")
     t1 = "".join(" ".join(f"{v:.6f}" for v in row) + "\n" for row in rows).encode()
-    with client(base) as c, ThreadPoolExecutor(8) as pool:
+    with login(base) as c, ThreadPoolExecutor(8) as pool:
         patients = list(
             pool.map(
                 lambda i: _ok(
@@ -198,7 +151,7 @@ def seed(base: str) -> tuple[list[int], list[int]]:
 def load(base: str, pid: int, patients: list[int], profiles: list[int], n_clients: int, seconds: float) -> dict:
     """n_clients threads, each on its own client and token, cycling through ENDPOINTS until the deadline;
     also the server's CPU time over the run (``pid``)."""
-    clients = [client(base) for _ in range(n_clients)]  # logins first: argon2 is not what is measured
+    clients = [login(base) for _ in range(n_clients)]  # logins first: argon2 is not what is measured
     times: dict[str, list[float]] = {e: [] for e in ENDPOINTS}
     lock = threading.Lock()
     start = threading.Barrier(n_clients + 1)
@@ -290,7 +243,7 @@ def main() -> int:
             if url is None:
                 print(f"{db}: not reachable at {PG_ADMIN_URL}, skipped")
                 continue
-            with api(url) as (base, pid):
+            with running_api(url) as (base, pid):
                 t0 = time.perf_counter()
                 patients, profiles = seed(base)
                 print(f"{db}: seeded {len(patients)} patients, {len(profiles)} profiles, {N_SCHEDULES} schedules "

@@ -14,15 +14,13 @@ from __future__ import annotations
 import argparse
 import gzip
 import os
-import socket
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import httpx
 import numpy as np
+from _api import login, running_api
 from _record import record
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,56 +36,24 @@ def t2_bytes() -> bytes:
     return gzip.decompress((REPO / "controlcore" / "data" / f"{Path(T2).stem}.txt.gz").read_bytes())
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--uploads", type=int, default=20)
     args = ap.parse_args()
-    genu = str(Path(sys.executable).with_name("genu"))
     table = t2_bytes()
-    with tempfile.TemporaryDirectory() as tmp:
-        env = os.environ | {"GENU_DATABASE_URL": f"sqlite:///{tmp}/bench.db"}
-        subprocess.run(
-            [genu, "admin", "create-user", "bench", "--role", "therapist", "--password-stdin"],
-            input="bench-password\n", text=True, env=env, check=True, capture_output=True,
-        )  # fmt: skip
-        port = free_port()
-        server = subprocess.Popen(
-            [genu, "api", "--host", "127.0.0.1", "--port", str(port)],
-            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
-        try:
-            base = f"http://127.0.0.1:{port}"
-            deadline = time.monotonic() + 30.0
-            while True:
-                try:
-                    if httpx.get(f"{base}/healthz", timeout=1.0).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    pass
-                if time.monotonic() > deadline or server.poll() is not None:
-                    raise SystemExit("genu api did not start")
-                time.sleep(0.05)
-            r = httpx.post(f"{base}/api/v1/auth/login", data={"username": "bench", "password": "bench-password"})
-            r.raise_for_status()
-            headers = {"Authorization": f"Bearer {r.json()['access_token']}"}
-            times_ms: list[float] = []
-            with httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=30.0) as client:
-                for _ in range(args.uploads + 1):  # the first is a warm-up, not counted
-                    t0 = time.perf_counter_ns()
-                    r = client.post("/profiles", data={"name": "T2"}, files={"position": (T2, table)})
-                    times_ms.append((time.perf_counter_ns() - t0) / 1e6)
-                    if r.status_code != 201:
-                        raise SystemExit(f"upload failed: {r.status_code} {r.text[:200]}")
-            report = r.json()
-        finally:
-            server.terminate()
-            server.wait(timeout=10)
+    times_ms: list[float] = []
+    with (
+        tempfile.TemporaryDirectory() as tmp,
+        running_api(f"sqlite:///{tmp}/bench.db", tmp) as (base, _pid),
+        login(base) as client,
+    ):
+        for _ in range(args.uploads + 1):  # the first is a warm-up, not counted
+            t0 = time.perf_counter_ns()
+            r = client.post("/profiles", data={"name": "T2"}, files={"position": (T2, table)})
+            times_ms.append((time.perf_counter_ns() - t0) / 1e6)
+            if r.status_code != 201:
+                raise SystemExit(f"upload failed: {r.status_code} {r.text[:200]}")
+        report = r.json()
     t = np.array(times_ms[1:])
     med, p99 = float(np.median(t)), float(np.percentile(t, 99))
     f = report["feasibility"]

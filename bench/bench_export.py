@@ -16,9 +16,6 @@ from __future__ import annotations
 import argparse
 import io
 import math
-import os
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,10 +23,10 @@ import uuid
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 
 import httpx
 import numpy as np
+from _api import login, running_api
 from _record import record
 
 from backend import records
@@ -73,12 +70,6 @@ def tick_lines(n: int) -> list[str]:
     return lines
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @contextmanager
 def pg_database(admin_url: str) -> Iterator[str | None]:
     """A fresh database on the PostgreSQL server of ``admin_url`` (dropped afterwards), None if unreachable."""
@@ -101,42 +92,9 @@ def pg_database(admin_url: str) -> Iterator[str | None]:
 
 @contextmanager
 def api(database_url: str, tmp: str) -> Iterator[httpx.Client]:
-    """``genu api`` on a free port over ``database_url`` (migrated by create-user), as a logged-in therapist."""
-    genu = str(Path(sys.executable).with_name("genu"))
-    env = {k: v for k, v in os.environ.items() if not k.startswith("GENU_")} | {
-        "GENU_DATABASE_URL": database_url,
-        "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}",  # no core there: the bench needs none
-        "XDG_DATA_HOME": tmp,
-    }
-    subprocess.run(
-        [genu, "admin", "create-user", "bench", "--role", "therapist", "--password-stdin"],
-        input="bench-password\n", text=True, env=env, check=True, capture_output=True,
-    )  # fmt: skip
-    port = free_port()
-    server = subprocess.Popen(
-        [genu, "api", "--host", "127.0.0.1", "--port", str(port)],
-        env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
-        base = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 60.0
-        while True:
-            try:
-                if httpx.get(f"{base}/healthz", timeout=2.0).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline or server.poll() is not None:
-                raise SystemExit("genu api did not start")
-            time.sleep(0.05)
-        r = httpx.post(f"{base}/api/v1/auth/login", data={"username": "bench", "password": "bench-password"})
-        r.raise_for_status()
-        headers = {"Authorization": f"Bearer {r.json()['access_token']}"}
-        with httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=120.0) as client:
-            yield client
-    finally:
-        server.terminate()
-        server.wait(timeout=15)
+    """``genu api`` over ``database_url``, as a logged-in therapist (exports take long: a 120 s timeout)."""
+    with running_api(database_url, tmp) as (base, _pid), login(base, timeout_s=120.0) as client:
+        yield client
 
 
 def store_session(database_url: str, client: httpx.Client, lines: list[str]) -> int:

@@ -139,8 +139,7 @@ def _subcommands() -> set[str]:
 
 def _parse(argv: list[str], capsys: pytest.CaptureFixture[str]) -> argparse.Namespace:
     assert argv[0] == "genu", argv
-    if argv[1] not in _subcommands():
-        pytest.skip(f"genu {argv[1]} is not in genu_cli yet")
+    assert argv[1] in _subcommands(), f"genu {argv[1]} is not a genu subcommand"
     try:
         return genu_cli.build_parser().parse_args(argv[1:])
     except SystemExit:
