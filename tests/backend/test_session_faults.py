@@ -68,9 +68,13 @@ class Clinic:
     def __init__(self, tmp: Path, database_url: str, core: CoreProcess) -> None:
         self.core = core
         self.backend = Backend(tmp, database_url, core.port)
-        self.backend.start()
-        create_account(database_url, "thera", "therapist", "secret-pass")
-        self.client = self.login()
+        try:
+            self.backend.start()
+            create_account(database_url, "thera", "therapist", "secret-pass")
+            self.client = self.login()
+        except BaseException:
+            self.backend.stop()
+            raise
 
     def login(self) -> httpx.Client:
         r = httpx.post(
@@ -127,12 +131,15 @@ class Clinic:
 def running_clinic(tmp: Path, log_dir: Path) -> Iterator[Clinic]:
     core = CoreProcess(log_dir)
     core.start()
-    for url in fresh_database("sqlite", tmp):
-        c = Clinic(tmp, url, core)
-        try:
-            yield c
-        finally:
-            c.close()
+    try:
+        for url in fresh_database("sqlite", tmp):
+            c = Clinic(tmp, url, core)
+            try:
+                yield c
+            finally:
+                c.close()
+    finally:
+        core.stop()  # also when the clinic could not start: no core left running after the test
 
 
 @pytest.fixture
@@ -250,8 +257,9 @@ def test_the_database_down_for_30_s_mid_session_loses_no_tick(tmp_path):
     core = CoreProcess(tmp_path / "core-logs")
     core.start()
     via_proxy = url.replace("@127.0.0.1:5432/", f"@127.0.0.1:{proxy.port}/")
-    clinic = Clinic(tmp_path, via_proxy, core)
+    clinic: Clinic | None = None
     try:
+        clinic = Clinic(tmp_path, via_proxy, core)
         s = clinic.start_session(T1[:4000])  # 40 s
         time.sleep(3.0)
         proxy.down()
@@ -267,7 +275,9 @@ def test_the_database_down_for_30_s_mid_session_loses_no_tick(tmp_path):
         page = clinic.client.get(f"/sessions/{s['id']}/ticks", params={"limit": 10_000}).json()
         assert page["rows"] == log.rows  # every tick once, line for line
     finally:
-        clinic.close()
+        if clinic is not None:
+            clinic.close()
+        core.stop()
         proxy.close()
         for _ in gen:
             pass

@@ -98,12 +98,17 @@ class Stack:
         )
         self.core.start()
         self.backend = Backend(tmp, database_url, self.core_port, extra_env)
-        self.backend.start()
-        create_account(database_url, "root", "admin", "root-password")
-        self.admin = self.client("root", "root-password")
-        r = self.admin.post("/users", json={"name": "thera", "role": "therapist", "password": "secret-pass"})
-        assert r.status_code == 201, r.text
-        self.therapist = self.client("thera", "secret-pass")
+        try:
+            self.backend.start()
+            create_account(database_url, "root", "admin", "root-password")
+            self.admin = self.client("root", "root-password")
+            r = self.admin.post("/users", json={"name": "thera", "role": "therapist", "password": "secret-pass"})
+            assert r.status_code == 201, r.text
+            self.therapist = self.client("thera", "secret-pass")
+        except BaseException:  # nothing left running when the stack cannot start
+            self.backend.stop()
+            self.core.close()
+            raise
 
     def client(self, name: str, password: str) -> httpx.Client:
         r = httpx.post(f"{self.backend.url}/api/v1/auth/login", data={"username": name, "password": password})
