@@ -239,8 +239,10 @@ def test_updates_change_properties_only(viewer):
     gc.collect()
     assert sorted(viewer.server.scene._handle_from_node_name) == nodes
     assert len(buffer.message_from_id) == buffered  # one message per node and property, replaced in place
-    # memory: no Python object survives an update (a few hundred blocks of slack for the allocator's own use)
-    assert len(gc.get_objects()) - objects < 50
+    # memory: no Python object survives an update. The bound is half an object per update: a leak of even one
+    # per update fails, while the server's own threads (websocket loop, Zenoh) may create a few hundred
+    # meanwhile (seen once in CI: 744 over the 1,000 updates, no leak in the blocks count)
+    assert len(gc.get_objects()) - objects < 500
     assert sys.getallocatedblocks() - blocks < 500, f"{sys.getallocatedblocks() - blocks} blocks more"
     assert viewer.applied == 1100
     assert elapsed / 1000 < DRAW_PERIOD_S / 3, f"{elapsed / 1000 * 1e3:.2f} ms per update"
