@@ -334,8 +334,8 @@ def serve(robot: str, host: str, port: int, zenoh_conf: zenoh.Config, stop: thre
     """Serve the live view of ``robot`` on http://host:port until ``stop`` is set, Ctrl-C or SIGTERM.
 
     Prints ``genu viewer: http://HOST:PORT robot ROBOT`` once the page is served and the stream
-    subscribed (PORT is the one bound: viser moves on to the next free port when the one asked is
-    taken).  Returns 0 on a normal stop, 2 with one sentence on stderr when it cannot start.
+    subscribed (port 0: any free one, and PORT is the one bound).  Returns 0 on a normal stop, 2 with
+    one sentence on stderr when it cannot start, among others when ``port`` is taken.
     """
     try:
         wire.keys(robot)
@@ -344,6 +344,11 @@ def serve(robot: str, host: str, port: int, zenoh_conf: zenoh.Config, stop: thre
         return 2
     stop = stop or threading.Event()
     viewer = Viewer(host, port, robot=robot)
+    if port and viewer.port != port:
+        # viser moves on to the next free port; the dashboard embeds the view at the configured one
+        viewer.close()
+        sys.stderr.write(f"genu viewer: port {port} on {host} is in use (by another viewer or program).\n")
+        return 2
     try:
         viewer.connect(zenoh_conf)
     except zenoh.ZError as exc:

@@ -3,7 +3,9 @@ grow, the live feed over a real Zenoh publisher on loopback, ``serve``, and one 
 
 from __future__ import annotations
 
+import gc
 import math
+import socket
 import threading
 import time
 import urllib.request
@@ -238,6 +240,63 @@ def test_updates_change_properties_only(viewer):
     assert elapsed / 1000 < DRAW_PERIOD_S / 3, f"{elapsed / 1000 * 1e3:.2f} ms per update"
 
 
+def test_memory_stays_flat_with_clients_reading_and_stalled(viewer):
+    """2,000 updates with two websocket clients on the view: one reads all it is sent, one never reads (a
+    frozen tab).  One hour of the view is 108,000 updates with a real browser: bench/bench_viewer_memory.py.
+
+    The updates are paced (1 ms apart) and counted after a pause: viser's event loop wakes once per
+    update through ``call_soon_threadsafe``, and an unpaced loop starves it, which piles up handles
+    for a while (a sawtooth, not a leak) and would hide or fake one."""
+    import viser
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    url, protocol = f"ws://127.0.0.1:{viewer.port}", [f"viser-v{viser.__version__}"]
+    reader = connect(url, subprotocols=protocol, max_size=None)
+    # it never reads, so its close handshake cannot complete: do not wait the default 10 s for it
+    stalled = connect(url, subprotocols=protocol, max_size=None, close_timeout=0.5)
+    received = []
+
+    def read() -> None:
+        try:
+            while True:
+                received.append(len(reader.recv()))
+        except ConnectionClosed:
+            pass
+
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    try:
+        server = viewer.server._websock_server
+        # websocket-level clients: viser's get_clients() waits for a browser's first camera message
+        wait_for(lambda: len(server._client_state_from_id) == 2, 10.0, "two clients not connected")
+        msgs = [message(y, k) for k, y in enumerate(sweep(100))]
+
+        def run(n: int) -> int:
+            for k in range(n):
+                viewer.update(msgs[k % len(msgs)])
+                time.sleep(0.001)
+            time.sleep(0.5)
+            gc.collect()
+            return len(gc.get_objects())
+
+        before = run(500)
+        broadcast = len(server._broadcast_buffer.message_from_id)
+        got = len(received)
+        after = run(2000)
+        print(f"{after - before:+d} Python objects, {len(received) - got} windows received")
+        # a leak of one object per update would be 2,000; the suite's other threads may add a few hundred
+        assert after - before < 500, f"{after - before} more Python objects after 2,000 updates"
+        assert len(server._broadcast_buffer.message_from_id) == broadcast
+        for state in server._client_state_from_id.values():
+            assert len(state.message_buffer.message_from_id) <= broadcast
+        assert len(received) - got >= 100, "the reading client was not kept up to date"
+    finally:
+        reader.close()
+        stalled.close()
+        thread.join(timeout=5.0)
+
+
 # ------------------------------------------------------------------------------- live feed and serve
 
 
@@ -297,6 +356,13 @@ def test_serve_prints_the_url_serves_the_page_and_stops(capsys):
         stop.set()
         thread.join(timeout=10)
     assert result == [0]
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        busy = taken.getsockname()[1]
+        assert serve(ROBOT, "127.0.0.1", busy, cfg) == 2
+    err = capsys.readouterr().err
+    assert err == f"genu viewer: port {busy} on 127.0.0.1 is in use (by another viewer or program).\n"
     assert serve("bad/id", "127.0.0.1", 0, cfg) == 2
     assert "genu viewer: robot id 'bad/id'" in capsys.readouterr().err
     no_router = zenoh_config(mode="client", connect=[f"tcp/127.0.0.1:{free_port()}"])
