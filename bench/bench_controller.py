@@ -7,6 +7,10 @@ step + PD+G, timed alone on every tick of the closed-loop T1 run on the simulate
 ticks (about 21 s of T1) are reported apart.  Goals (issue "Control laws"): tick p99 <= 150 µs;
 T1 simulated at >= 50x real time (the whole experiment runner: controller, 1 kHz plant, sensors,
 the FK monitor and the trace).
+
+The run is set up as ``genu core`` sets up its control thread (FIFO priority when the OS grants it, the
+start-up heap frozen out of the GC), and each tick is also timed on the thread's CPU clock: on a shared
+machine the wall time includes time descheduled for other processes, which the CPU time leaves out.
 """
 
 from __future__ import annotations
@@ -21,28 +25,47 @@ from _record import record
 from controlcore.controller import Controller, ControllerConfig
 from controlcore.experiment import run
 from controlcore.profiles import lab_table
+from controlcore.service import REALTIME_PRIORITY
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
 
 
+def realtime_like_the_core() -> bool:
+    """The control thread's set-up in ``genu core`` (controlcore.service): FIFO priority when the OS grants
+    it, the start-up heap frozen out of the garbage collector."""
+    gc.collect()
+    gc.freeze()
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+        return True
+    except (AttributeError, OSError):
+        return False
+
+
 def main() -> None:
     profile = lab_table("T1")
+    fifo = realtime_like_the_core()
     robot = SimRobot(profile[0], PatientSpec(), seed=0)
     controller = Controller(profile, None, ControllerConfig())
     tick = controller.tick
     times: list[int] = []
+    cpu: list[int] = []
     active: list[bool] = []
+    clock, thread_clock = time.perf_counter_ns, time.thread_time_ns
 
     def timed(m):
-        t0 = time.perf_counter_ns()
+        c0, t0 = thread_clock(), clock()
         out = tick(m)
-        times.append(time.perf_counter_ns() - t0)
+        t1, c1 = clock(), thread_clock()
+        times.append(t1 - t0)
+        cpu.append(c1 - c0)
         active.append(out.evader_active)
         return out
 
     controller.tick = timed  # type: ignore[method-assign]
     run(robot, robot.advance, controller, profile)
     t = np.array(times) / 1e3
+    c = np.array(cpu) / 1e3
     a = np.array(active)
 
     robot = SimRobot(profile[0], PatientSpec(), seed=0)
@@ -50,7 +73,7 @@ def main() -> None:
     trace = run(robot, robot.advance, Controller(profile, None, ControllerConfig()), profile)
     sim_s = len(trace.data) * 0.01
 
-    print(f"CPUs {os.cpu_count()}, load {os.getloadavg()[0]:.2f}")
+    print(f"CPUs {os.cpu_count()}, load {os.getloadavg()[0]:.2f}, FIFO priority {'on' if fifo else 'refused'}")
     print(f"{'controller.tick over T1':36s} {'ticks':>6s} {'median':>9s} {'p99':>9s} {'max':>9s}   goal")
     for label, sel in (("all ticks", np.ones_like(a)), ("evading ticks", a), ("other ticks", ~a)):
         x = t[sel.astype(bool)]
@@ -73,6 +96,23 @@ def main() -> None:
             verdict=("PASS" if np.percentile(x, 99) <= 150 else "MISS") if has_goal else None,
             note=f"{x.size} ticks, max {x.max():.1f} us",
         )
+    # the thread's CPU time leaves out the time the tick spent descheduled: on a shared machine that is the
+    # other processes' load, which the robot's PC (the core alone on an isolated CPU) does not have
+    p99_cpu = np.percentile(c, 99)
+    print(
+        f"  {'all ticks, thread CPU time':34s} {c.size:6d} {np.median(c):7.1f}us {p99_cpu:7.1f}us {c.max():7.1f}us"
+        f"   p99 <= 150 us {'PASS' if p99_cpu <= 150 else 'MISS'}"
+    )
+    record(
+        "bench_controller",
+        "controller.tick over T1, thread CPU time",
+        "us",
+        np.median(c),
+        p99_cpu,
+        goal="p99 <= 150 us",
+        verdict="PASS" if p99_cpu <= 150 else "MISS",
+        note="excludes time descheduled by other processes",
+    )
     factor = sim_s / trace.wall_s
     print(
         f"T1 simulated: {sim_s:.2f} s in {trace.wall_s:.2f} s wall = {factor:.1f}x real time   goal >= 50x "
