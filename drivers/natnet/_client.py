@@ -12,6 +12,7 @@ import selectors
 import socket
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,7 +43,8 @@ from drivers.natnet._wire import (
     parse_server_info,
 )
 
-_DRAIN_MAX = 256  # datagrams read from one socket before the receiver checks its timers again
+_DRAIN_MAX = 4096  # datagrams read from one socket before the receiver checks its timers again
+_PARSE_MAX = 32  # of those, the newest parsed; older ones are skipped (a flood: the sample stays the newest)
 _REORDER_WINDOW = 16  # frames: a frame this many numbers behind the latest is late, further back a restart
 
 
@@ -204,6 +206,8 @@ class NatNetStats:
     """Frames with the body untracked (params bit 0 clear) or an unusable pose (the sample becomes invalid)."""
     errors: int = 0
     """Unexpected exceptions in the receiver (a bug; see ``last_error``), which keeps running."""
+    skipped: int = 0
+    """Datagrams read but not parsed: more than 32 were waiting at once (a flood), only the newest 32 were."""
     keepalives_sent: int = 0
     last_error: str = ""
 
@@ -241,7 +245,8 @@ class NatNetClient:
     ``connect()`` binds the sockets and starts the receiver thread; it does not wait for the server
     (``wait_for_server`` does).  The thread sends NAT_CONNECT until SERVERINFO arrives (learning the stream
     version), then REQUEST_MODELDEF once, and in unicast NAT_KEEPALIVE every ``keepalive_period_s``.  Every
-    FRAMEOFDATA on either socket replaces the latest sample; ``read_pose`` only reads it.
+    FRAMEOFDATA on either socket replaces the latest sample (of a flood, only the newest 32 waiting at once
+    are parsed); ``read_pose`` only reads it.
 
     Use as a context manager: ``with NatNetClient(cfg) as mocap: sample = mocap.read_pose()``.
     """
@@ -252,7 +257,9 @@ class NatNetClient:
         self._latest: tuple[PoseSample, PoseDiagnostics | None] = (_NO_SAMPLE, None)  # replaced whole, atomically
         self._server_info: ServerInfo | None = None
         self._rigid_body_names: dict[int, str] = {}
-        self._counts = dict.fromkeys(("received", "frames", "malformed", "dropped", "absent", "lost", "errors"), 0)
+        self._counts = dict.fromkeys(
+            ("received", "frames", "malformed", "dropped", "absent", "lost", "errors", "skipped"), 0
+        )
         self._keepalives = 0
         self._last_error = ""
         self._last_frame: int | None = None
@@ -444,16 +451,24 @@ class NatNetClient:
             sel.close()
 
     def _drain(self, sock: socket.socket) -> None:
-        for _ in range(_DRAIN_MAX):
+        # Read all that waits first, then parse only the newest _PARSE_MAX: parsing is ~30x slower than
+        # reading, so under a flood parsing in order serves the socket buffer's backlog (hundreds of ms old
+        # under fresh receive times) and holds the GIL the other receivers and the control loop need.
+        batch: deque[tuple[bytes, float]] = deque(maxlen=_PARSE_MAX)
+        read = 0
+        while read < _DRAIN_MAX:
             try:
                 datagram, _ = sock.recvfrom(MAX_PACKET_SIZE + 1)
             except (BlockingIOError, InterruptedError):
-                return
+                break
             except OSError as e:  # e.g. ICMP port unreachable reported on the command socket
                 self._last_error = f"receive failed: {e}"
-                return
-            t = time.monotonic()
-            self._counts["received"] += 1
+                break
+            batch.append((datagram, time.monotonic()))
+            read += 1
+        self._counts["received"] += read
+        self._counts["skipped"] += read - len(batch)
+        for datagram, t in batch:
             try:
                 self._handle(datagram, t)
             except NatNetError as e:

@@ -42,7 +42,8 @@ unless called with ``wait=False``; call it at rest, before a session, not inside
 
 Threading.  The receiver thread owns the socket reads and all stream state.  ``read_wrench`` reads one
 reference to an immutable sample: it takes no lock and never blocks.  Samples are latest-value: only
-the newest accepted record of each datagram is converted.
+the newest accepted record of each datagram, and of the datagrams waiting at once (a flood), is
+converted.
 
 The pure layers (1 to 3) live in ``_wire``, the configuration and client (4) in ``_client``; the public
 names are re-exported here.

@@ -38,6 +38,7 @@ from drivers.netft._wire import (
 
 _MAX_DATAGRAM = 65536
 _DRAIN_LIMIT = 100_000
+_BATCH_LIMIT = 1024  # datagrams taken in after one, before the newest is converted (~10 ms of reading)
 
 
 # 4. Live client -------------------------------------------------------------------------------------
@@ -416,8 +417,21 @@ class NetFTClient:
         try:
             while not self._stop.is_set():
                 try:
-                    data = sock.recv(_MAX_DATAGRAM)
-                    self._on_datagram(data, time.monotonic())
+                    records = self._stream.feed(sock.recv(_MAX_DATAGRAM))
+                    # Then what else waits (a flood): parse and sequence each, convert only the newest.  Each
+                    # conversion costs more than a burst leaves between datagrams, so converting them all would
+                    # serve the socket buffer's backlog (88 ms old measured) under fresh receive times.
+                    sock.setblocking(False)
+                    try:
+                        for _ in range(_BATCH_LIMIT):
+                            records += self._stream.feed(sock.recv(_MAX_DATAGRAM))
+                    except (BlockingIOError, InterruptedError):
+                        pass
+                    except OSError:
+                        self._socket_errors += 1
+                    finally:
+                        sock.settimeout(self._poll_s)
+                    self._on_records(records, time.monotonic())
                 except TimeoutError:
                     pass
                 except OSError:
@@ -433,7 +447,9 @@ class NetFTClient:
             self._thread_error = exc
 
     def _on_datagram(self, data: bytes, now: float) -> None:
-        records = self._stream.feed(data)
+        self._on_records(self._stream.feed(data), now)
+
+    def _on_records(self, records: list[RDTRecord], now: float) -> None:
         if not records:
             return
         self._last_accept_t = now
