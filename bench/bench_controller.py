@@ -5,7 +5,7 @@ Run: .venv/bin/python bench/bench_controller.py
 tick = indices at the measured pose + admittance + evader with its look-ahead (four candidates) + DMP
 step + PD+G, timed alone on every tick of the closed-loop T1 run on the simulated robot; the evading
 ticks (about 21 s of T1) are reported apart.  Goals (issue "Control laws"): tick p99 <= 150 µs;
-T1 simulated at >= 50x real time (the whole experiment runner: controller, 1 kHz plant, sensors,
+T1 simulated at >= 50x real time (the whole experiment runner: controller, plant at 2 ms steps, sensors,
 the FK monitor and the trace).
 
 The run is set up as ``genu core`` sets up its control thread (FIFO priority when the OS grants it, the

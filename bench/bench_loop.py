@@ -5,7 +5,7 @@ Run: .venv/bin/python bench/bench_loop.py [--minutes 10]
 
 Starts ``genu core`` (simulated robot) as its own process on a loopback Zenoh port, loads a static
 exercise long enough for the run (T2's pose, the controller running: indices, evader, admittance,
-PD+G, 1 kHz plant) and subscribes from this process.  Goals (issue "Control-core service"): p99 jitter
+PD+G, the plant at 2 ms steps) and subscribes from this process.  Goals (issue "Control-core service"): p99 jitter
 <= 1 ms and 0 missed ticks over 10 minutes.  Jitter = tick start - its absolute deadline.
 """
 

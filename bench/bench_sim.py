@@ -1,7 +1,7 @@
 """Simulation speed: the simulated robot tracking the whole lab T1 table under PD+G, unpaced.
 
 Run: .venv/bin/python bench/bench_sim.py
-Prints the plant step, one 10 ms advance (10 plant steps), the PD+G command, and the whole T1 run
+Prints the plant step, one 10 ms advance (5 plant steps of 2 ms), the PD+G command, and the whole T1 run
 as a multiple of real time.
 """
 
@@ -36,11 +36,11 @@ def main() -> None:
     tau, w = np.zeros(4), np.zeros(4)
     print(f"{'benchmark':48s} {'median':>10s} {'p99':>10s}")
     med, p99 = per_call_us(lambda: plant.step(tau, w), 5000)
-    print(f"{'plant step (1 ms)':48s} {med:8.1f}us {p99:8.1f}us")
-    record("bench_sim", "plant step (1 ms)", "us", med, p99)
+    print(f"{'plant step (2 ms)':48s} {med:8.1f}us {p99:8.1f}us")
+    record("bench_sim", "plant step (2 ms)", "us", med, p99)
     med, p99 = per_call_us(lambda: robot.advance(0.01), 1000)
-    print(f"{'SimRobot.advance(10 ms) = 10 plant steps':48s} {med:8.1f}us {p99:8.1f}us")
-    record("bench_sim", "SimRobot.advance(10 ms) = 10 plant steps", "us", med, p99)
+    print(f"{'SimRobot.advance(10 ms) = 5 plant steps':48s} {med:8.1f}us {p99:8.1f}us")
+    record("bench_sim", "SimRobot.advance(10 ms) = 5 plant steps", "us", med, p99)
     pdg = PDGController()
     q, y = robot.read_positions(), robot.read_pose().y
     pdg.reset(q)

@@ -21,10 +21,12 @@ from numpy.typing import ArrayLike, NDArray
 __all__ = [
     "GRAVITY_M_S2",
     "BodyParams",
+    "body_terms_floats",
     "gravity_force",
     "mass_matrix",
     "platform_wrench_to_pose",
     "pose_to_platform_wrench",
+    "pose_to_platform_wrench_floats",
     "rotation",
 ]
 
@@ -101,12 +103,43 @@ def gravity_force(y: ArrayLike, body: BodyParams) -> Array:
     return np.array([0.0, -mg, mg * rx, -mg * st * ry])
 
 
+def body_terms_floats(theta: float, psi: float, body: BodyParams) -> tuple[list[float], list[float]]:
+    """M_y (16 floats, by rows) and W_g (4 floats) at (theta, psi), in plain floats (the plant's path).
+
+    The same model as mass_matrix and gravity_force (equal to about 1e-16 relative), written out: with
+    the columns of A = d p_G / dy being e_x, e_z, (r_z, 0, -r_x) and (-n_z r_y, n_z r_x - n_x r_z, n_x r_y),
+    and omega = theta_dot e_y + psi_dot n, the rotational part B^T R I R^T B has only three non-zero
+    terms: e_y^T R I R^T e_y = I_x sin^2 psi + I_y cos^2 psi, n^T R I R^T n = I_z (n = R e_z), and
+    e_y^T R I R^T n = I_z (R^T e_y)_z = 0.
+    """
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
+    cx, cy, cz = body.com_m
+    ix, iy, iz = body.inertia_kg_m2
+    m = body.mass_kg
+    # r = R c, as gravity_force computes it
+    rx = ct * cp * cx - ct * sp * cy + st * cz
+    ry = sp * cx + cp * cy
+    rz = -st * cp * cx + st * sp * cy + ct * cz
+    nx, nz = st, ct
+    a32 = nz * rx - nx * rz
+    m02, m03 = m * rz, -m * nz * ry
+    m12, m13 = -m * rx, m * nx * ry
+    m22 = m * (rz * rz + rx * rx) + ix * sp * sp + iy * cp * cp
+    m23 = -m * ry * (rz * nz + rx * nx)
+    m33 = m * (nz * nz * ry * ry + a32 * a32 + nx * nx * ry * ry) + iz
+    mg = m * GRAVITY_M_S2
+    return (
+        [m, 0.0, m02, m03, 0.0, m, m12, m13, m02, m12, m22, m23, m03, m13, m23, m33],
+        [0.0, -mg, mg * rx, -mg * st * ry],
+    )
+
+
 def platform_wrench_to_pose(wrench_m: ArrayLike, y: ArrayLike) -> Array:
     """A wrench (f [N]; m [N·m] about Om) in the platform frame {M} -> generalized force W (4,).
 
     W = (f_x, f_z, m . e_y, m . n) of the wrench rotated into {F}; n = R e_z.
     """
-    fx, fy, fz, mx, my, mz = (float(v) for v in wrench_m)  # type: ignore[union-attr]
+    fx, fy, fz, mx, my, mz = np.asarray(wrench_m, dtype=float).tolist()  # Python floats, as float(v)
     th, ps = float(y[2]), float(y[3])  # type: ignore[index]
     ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
     # rows of R = Ry(theta) Rz(psi) (kinematics.md sec. 2.2); n . R m = (R^T n) . m = e_z . m
@@ -128,3 +161,23 @@ def pose_to_platform_wrench(force: ArrayLike, y: ArrayLike) -> Array:
     f = np.array([w[0], 0.0, w[1]])
     m = w[2] * np.array([0.0, 1.0, 0.0]) + w[3] * rot[:, 2]
     return np.concatenate((rot.T @ f, rot.T @ m))
+
+
+def pose_to_platform_wrench_floats(force: list[float], y: list[float]) -> list[float]:
+    """pose_to_platform_wrench in plain floats (the simulated F/T sensor's path), equal to about 1e-16.
+
+    With f = (W_0, 0, W_1) and m = (W_3 n_x, W_2, W_3 n_z) in {F}, the wrench is (R^T f; R^T m).
+    """
+    w0, w1, w2, w3 = force
+    th, ps = y[2], y[3]
+    ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    # R = [[ct cp, -ct sp, st], [sp, cp, 0], [-st cp, st sp, ct]]; n = (st, 0, ct)
+    mx, mz = w3 * st, w3 * ct
+    return [
+        ct * cp * w0 - st * cp * w1,
+        -ct * sp * w0 + st * sp * w1,
+        st * w0 + ct * w1,
+        ct * cp * mx + sp * w2 - st * cp * mz,
+        -ct * sp * mx + cp * w2 + st * sp * mz,
+        st * mx + ct * mz,
+    ]

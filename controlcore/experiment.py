@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 
 from controlcore.controller import Controller, Measurement
 from controlcore.interfaces import Robot
-from controlcore.kinematics import FKError, forward_kinematics
+from controlcore.kinematics import FKError, FKTracker
 
 __all__ = ["DIVERGED_OMEGA_DEG", "TRACE_COLUMNS", "Trace", "metrics", "run", "write_outputs"]
 
@@ -74,61 +74,97 @@ def run(
     """Tare, start and run ``controller`` for the profile's rows plus ``extra_ticks`` of hold."""
     dt = controller.config.dt_s
     geom = controller.config.geom
-    ticks = controller.rows + extra_ticks
-    data = np.full((ticks, len(TRACE_COLUMNS)), np.nan)
+    rows = controller.rows
+    ticks = rows + extra_ticks
     robot.tare()
     robot.enable()
     controller.start(robot.read_positions())
-    y_fk = robot.read_pose().y
+    fk = FKTracker(robot.read_pose().y, geom)  # forward_kinematics warm-started from its last pose
+    q_lo, q_hi = list(geom.q_min), list(geom.q_max)
+    # What each tick read and computed, made the trace's columns at the end (the arrays are the
+    # tick's own: the robot's samples and the controller's outputs are new arrays every tick).
+    kept: list[tuple] = []
+    keep = kept.append
     reason = None
     start = time.perf_counter()
-    n = 0
     for k in range(ticks):
         q = robot.read_positions()
         y = robot.read_pose().y
         wrench = robot.read_wrench().wrench
         out = controller.tick(Measurement(q, y, wrench))
         robot.command_force(out.tau)
-        row = min(k, controller.rows - 1)
         ind = out.indices
-        data[k] = np.concatenate(
+        keep(
             (
-                [k * dt],
-                y_ref[row],
                 y,
-                controller.q_demo[row],
-                out.q_ref,
                 q,
-                [ind.omega_min_deg, ind.pair[0] + 1, ind.pair[1] + 1, ind.det_jd],
+                wrench,
+                out.q_ref,
                 out.f_eva,
                 out.f_adm,
-                wrench,
-                -out.f_meas,
-                [float(out.evader_active), float(out.sing_pin)],
+                out.f_meas,
+                ind.omega_min_deg,
+                ind.pair,
+                ind.det_jd,
+                out.evader_active,
+                out.sing_pin,
             )
         )
-        n = k + 1
         if on_tick is not None:
             on_tick(k, ticks)
-        reason = _watch(robot, geom, q, y_fk, ind.omega_min_deg)
+        ql = q.tolist()
+        reason = _watch(robot, q_lo, q_hi, ql, ind.omega_min_deg)
         if reason is not None:
             robot.brake()
             break
         try:
-            y_fk = forward_kinematics(q, y_fk, geom).y
+            fk.update(ql)
         except FKError as exc:
             reason = f"FK of the encoders failed: {exc}"
             robot.brake()
             break
         advance(dt)
     wall = time.perf_counter() - start
-    return Trace(data[:n], reason is not None, reason, wall, controller.evader.flips)
+    return Trace(_trace_table(kept, dt, y_ref, controller), reason is not None, reason, wall, controller.evader.flips)
 
 
-def _watch(robot: Robot, geom, q: Array, y_fk: Array, omega_min_deg: float) -> str | None:
+def _trace_table(kept: list[tuple], dt: float, y_ref: Array, controller: Controller) -> Array:
+    """The (ticks, TRACE_COLUMNS) table of what run kept per tick."""
+    n = len(kept)
+    if n == 0:
+        return np.empty((0, len(TRACE_COLUMNS)))
+    k = np.arange(n)
+    row = np.minimum(k, controller.rows - 1)
+    y, q, wrench, q_ref, f_eva, f_adm, f_meas, omega, pair, det, active, pin = zip(*kept, strict=True)
+    pairs = np.array(pair, dtype=float) + 1.0
+    data = np.column_stack(
+        (
+            k * dt,
+            np.asarray(y_ref, dtype=float)[row],
+            np.array(y, dtype=float),
+            controller.q_demo[row],
+            np.array(q_ref, dtype=float),
+            np.array(q, dtype=float),
+            np.array(omega, dtype=float),
+            pairs,
+            np.array(det, dtype=float),
+            np.array(f_eva, dtype=float),
+            np.array(f_adm, dtype=float),
+            np.array(wrench, dtype=float),
+            -np.array(f_meas, dtype=float),
+            np.array(active, dtype=float),
+            np.array(pin, dtype=float),
+        )
+    )
+    assert data.shape == (n, len(TRACE_COLUMNS))
+    return data
+
+
+def _watch(robot: Robot, q_lo: list[float], q_hi: list[float], q: list[float], omega_min_deg: float) -> str | None:
     if omega_min_deg < DIVERGED_OMEGA_DEG:
         return f"Omega_min reached {omega_min_deg:.3f} deg"
-    if np.any(q < np.array(geom.q_min)) or np.any(q > np.array(geom.q_max)):
+    (q0, q1, q2, q3), (l0, l1, l2, l3), (h0, h1, h2, h3) = q, q_lo, q_hi
+    if q0 < l0 or q1 < l1 or q2 < l2 or q3 < l3 or q0 > h0 or q1 > h1 or q2 > h2 or q3 > h3:
         return "an actuator left its range"
     fault = robot.fault()
     if fault is not None:

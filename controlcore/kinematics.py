@@ -29,6 +29,7 @@ __all__ = [
     "PAPER_GEOMETRY",
     "FKError",
     "FKResult",
+    "FKTracker",
     "Geometry",
     "PoseIndices",
     "check_pose",
@@ -528,7 +529,7 @@ def _det_scalar(jd: list) -> float:
 
 def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
     """IK, J_D, det J_D and the six Omega_ij at one pose, as plain-float arithmetic (the tick's path)."""
-    y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
+    y0, y1, y2, y3 = map(float, y)  # type: ignore[arg-type]
     q, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
     (a0, a1, a2, a3), (b0, b1, b2, b3), det = _adj_rows23_det(jd)
     # The six pairs unrolled in the order 12 13 14 23 24 34; a pure-translation OTS (a zero (a, b)
@@ -665,17 +666,30 @@ def forward_kinematics(
     if not all(map(math.isfinite, qv + yv)):
         raise FKError("lengths and guess must be finite numbers")
     g = geom._scalars
+    qk, jd = _ik_jd_scalar(*yv, g)
+    yv, _, _, det, it = _fk_newton(qv, yv, qk, jd, _det_scalar(jd), g, tol_m, max_iter)
+    return FKResult(y=np.array(yv), iterations=it, det_jd=det)
+
+
+def _fk_newton(
+    qv: list, yv: list, qk: list, jd: list, det0: float, g: tuple[float, ...], tol_m: float, max_iter: int
+) -> tuple[list, list | None, list | None, float, int]:
+    """forward_kinematics' Newton loop from the guess yv, with IK(yv) = (qk, jd) and the guess's det0.
+
+    Returns the solution, IK and J_D at it (None if wrapping the angles changed it: then they were
+    evaluated at the unwrapped angles), its det J_D and the iteration count.
+    """
     q0, q1, q2, q3 = qv
     isfinite = math.isfinite
-    qk, jd = _ik_jd_scalar(*yv, g)
-    det0 = _det_scalar(jd)
     for it in range(max_iter + 1):
         # the Newton step unrolled over the 4 coordinates (this runs every tick, warm-started)
         k0, k1, k2, k3 = qk
         r0, r1, r2, r3 = k0 - q0, k1 - q1, k2 - q2, k3 - q3
         if max(abs(r0), abs(r1), abs(r2), abs(r3)) < tol_m:
-            yv[2] = math.remainder(yv[2], 2.0 * math.pi)
-            yv[3] = math.remainder(yv[3], 2.0 * math.pi)
+            w2, w3 = math.remainder(yv[2], 2.0 * math.pi), math.remainder(yv[3], 2.0 * math.pi)
+            if w2 != yv[2] or w3 != yv[3]:
+                yv[2], yv[3] = w2, w3
+                qk = None
             if yv[1] <= 0.0 or abs(yv[2]) >= math.pi / 2 or abs(yv[3]) >= math.pi / 2:
                 raise FKError(
                     "forward kinematics converged to a mirror solution that is not a pose of the robot "
@@ -686,7 +700,7 @@ def forward_kinematics(
                 raise FKError(
                     f"forward kinematics converged into another assembly mode (det J_D {det:+.4g}, guess {det0:+.4g})"
                 )
-            return FKResult(y=np.array(yv), iterations=it, det_jd=det)
+            return yv, qk, None if qk is None else jd, det, it
         if it == max_iter:
             break
         try:
@@ -700,6 +714,45 @@ def forward_kinematics(
             break
         qk, jd = _ik_jd_scalar(y0, y1, y2, y3, g)
     raise FKError(f"forward kinematics did not converge to {tol_m:g} m in {max_iter} iterations")
+
+
+class FKTracker:
+    """Warm-started FK of a stream of encoder readings (an operator's FK monitor), in plain floats.
+
+    ``update(q)`` is ``forward_kinematics(q, previous solution, geom, tol_m=..., max_iter=...).y``
+    (the same pose, checks and FKError), without its conversions and without re-evaluating IK at the
+    guess: the previous solution's IK and det J_D are kept from its last iteration.  After an FKError
+    the tracker keeps its last good pose.
+    """
+
+    def __init__(
+        self, guess: ArrayLike, geom: Geometry = PAPER_GEOMETRY, *, tol_m: float = 1e-13, max_iter: int = 30
+    ) -> None:
+        yv = np.asarray(guess, dtype=float).ravel().tolist()
+        if len(yv) != 4:
+            raise ValueError("forward kinematics takes a 4-coordinate guess")
+        if not all(map(math.isfinite, yv)):
+            raise FKError("lengths and guess must be finite numbers")
+        self._g = geom._scalars
+        self.tol_m, self.max_iter = tol_m, max_iter
+        self.y = yv
+        self._qk, self._jd = _ik_jd_scalar(*yv, self._g)
+        self._det = _det_scalar(self._jd)
+
+    def update(self, q: list[float]) -> list[float]:
+        """The pose [m, m, rad, rad] of lengths q (4 floats), from the previous one; raises FKError."""
+        q0, q1, q2, q3 = q
+        isfinite = math.isfinite
+        if not (isfinite(q0) and isfinite(q1) and isfinite(q2) and isfinite(q3)):
+            raise FKError("lengths and guess must be finite numbers")
+        yv, qk, jd, det, _ = _fk_newton(
+            [q0, q1, q2, q3], list(self.y), self._qk, self._jd, self._det, self._g, self.tol_m, self.max_iter
+        )
+        if qk is None:  # the angles were wrapped by whole turns: IK at the returned pose
+            qk, jd = _ik_jd_scalar(*yv, self._g)
+            det = _det_scalar(jd)
+        self.y, self._qk, self._jd, self._det = yv, qk, jd, det
+        return yv
 
 
 def forward_kinematics_table(

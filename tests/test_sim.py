@@ -104,12 +104,13 @@ def test_encoders_quantise_to_one_micrometre():
     assert np.abs(q - inverse_kinematics(y)).max() <= 0.5e-6 + 1e-12
 
 
-def test_motion_capture_samples_at_120_hz_with_noise():
+@pytest.mark.parametrize("step_s", [0.001, 0.002])  # read after each 1 ms (odd-ms periods) or 2 ms plant step
+def test_motion_capture_samples_at_120_hz_with_noise(step_s):
     sim = SimRobot(T2, seed=5)
     sim.brake()
     stamps, ys = [], []
-    for _ in range(100):
-        sim.advance(0.001)
+    for _ in range(round(0.1 / step_s)):
+        sim.advance(step_s)
         s = sim.read_pose()
         if not stamps or s.t_s != stamps[-1]:
             stamps.append(s.t_s)
@@ -161,6 +162,9 @@ def test_bad_advance_step_is_refused():
     sim = SimRobot(T2)
     with pytest.raises(ValueError, match="whole number"):
         sim.advance(0.0105)
+    sim.advance(0.005)  # an odd number of milliseconds: 1 ms plant steps
+    sim.advance(0.01)  # and back to 2 ms
+    assert sim.time_s == pytest.approx(0.015, abs=1e-12)
 
 
 def test_position_mode_servos_the_lengths_and_brake_cancels_it():

@@ -5,9 +5,10 @@ private.  Time is the simulator's own: ``advance(dt_s)`` integrates the plant, h
 command (zero-order hold), while the sensors sample on their own clocks:
 
 * encoders: q = IK(y) quantised to ``encoder_resolution_m`` (1 µm);
-* motion capture: y at 120 Hz (the paper's OptiTrack Flex 13), Gaussian noise 0.05 mm on xm, zm and
-  0.17 mrad on theta, psi (0.05 mm over the 0.3 m marker spread);
-* F/T: the patient's wrench in {M} about Om at every plant step, with a constant bias (drawn once,
+* motion capture: y at 120 Hz (the paper's OptiTrack Flex 13), taken at the sample time within the
+  plant step that reaches it and stamped with it, Gaussian noise 0.05 mm on xm, zm and 0.17 mrad on
+  theta, psi (0.05 mm over the 0.3 m marker spread);
+* F/T: the patient's wrench in {M} about Om at the last plant step, with a constant bias (drawn once,
   within +-2 N and +-0.1 N·m) and Gaussian noise at the FTN-Delta's resolution (0.065 N Fx, Fy;
   0.125 N Fz; 0.004 N·m), until ``tare()``.
 
@@ -22,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.dynamics import pose_to_platform_wrench
+from controlcore.dynamics import pose_to_platform_wrench_floats
 from controlcore.interfaces import PoseSample, WrenchSample
 from drivers.sim.patient import Patient, PatientSpec
 from drivers.sim.plant import Plant, PlantParams
@@ -83,14 +84,15 @@ class SimRobot:
         self._plant.set_brake(True)
         c = self.config
         self._mocap_sigma = list(c.mocap_noise)
-        self._ft_sigma = np.array(c.ft_noise)
-        self._ft_bias = self._rng.uniform(-1.0, 1.0, 6) * np.repeat(c.ft_bias_max, 3)
-        self._ft_tare = np.zeros(6)
+        self._ft_sigma = list(c.ft_noise)
+        self._ft_bias = (self._rng.uniform(-1.0, 1.0, 6) * np.repeat(c.ft_bias_max, 3)).tolist()
+        self._ft_tare = [0.0] * 6
         self._mocap_period = 1.0 / c.mocap_rate_hz
         self._next_mocap = 0.0
         self._pose = PoseSample(0.0, self._plant.y.copy())
         self.faults = SimFaults()
         self._q_target: Array | None = None
+        self._q_target_floats = [0.0] * 4
         self._wrench_last: WrenchSample | None = None
         self._w_patient = [0.0, 0.0, 0.0, 0.0]
         self._sample_mocap()
@@ -100,65 +102,108 @@ class SimRobot:
         return self._plant.t_s
 
     def advance(self, dt_s: float) -> None:
-        """Integrate the plant for dt_s [s] (a whole number of plant steps) under the held command."""
-        n = round(dt_s / self.config.plant.step_s)
-        if n < 1 or abs(n * self.config.plant.step_s - dt_s) > 1e-9:
-            raise ValueError(f"dt_s = {dt_s} s is not a whole number of {self.config.plant.step_s} s plant steps")
-        plant, patient = self._plant, self._patient
+        """Integrate the plant for dt_s [s] under the held command.
+
+        dt_s is a whole number of plant steps: of params.step_s (2 ms), or for a period that is not
+        (an odd number of milliseconds), of half of it (1 ms).
+        """
+        plant = self._plant
+        h = self._plant_step(dt_s)
+        if h != plant.step_s:
+            plant.set_step(h)
+        patient, step = self._patient, plant.step
+        force = None if patient.none else patient.force  # no patient: W_ext stays 0
         tau = [0.0] * 4 if plant.braked else self._tau
         servo = self._q_target is not None and not plant.braked
-        for _ in range(n):
+        for _ in range(round(dt_s / h)):
             if servo:
                 tau = self._position_servo()
-            self._w_patient = patient.force(plant.t_s, plant._y, plant._v)
-            plant.step(tau, self._w_patient)
+            t0, y0 = plant.t_s, plant._y
+            if force is not None:
+                self._w_patient = force(t0, y0, plant._v)
+            step(tau, self._w_patient)
             # Only the motion capture samples on its own clock; the F/T (1 kHz and faster on the real
             # box) is read as its latest sample, drawn when read.
             if plant.t_s + 1e-12 >= self._next_mocap:
-                self._sample_mocap()
+                self._sample_mocap(t0, y0)
+
+    def _plant_step(self, dt_s: float) -> float:
+        step_s = self.config.plant.step_s
+        for h in (step_s, 0.5 * step_s):
+            n = round(dt_s / h)
+            if n >= 1 and abs(n * h - dt_s) <= 1e-9:
+                return h
+        raise ValueError(f"dt_s = {dt_s} s is not a whole number of {0.5 * step_s} s plant steps")
 
     def _position_servo(self) -> list[float]:
         # The drives' own position loop, at the plant rate: PD on the lengths, saturated like any command.
-        q, jd = (np.array(a) for a in self._plant.kinematics())
-        qd = jd @ self._plant.yd
-        tau = self.config.drive_kp_n_per_m * (self._q_target - q) - self.config.drive_kd_n_s_per_m * qd
-        limit = self.config.plant.tau_max_n
-        return np.clip(tau, -limit, limit).tolist()
+        (q0, q1, q2, q3), jd = self._plant.kinematics()
+        v0, v1, v2, v3 = self._plant._v
+        t0, t1, t2, t3 = self._q_target_floats
+        kp, kd, limit = self.config.drive_kp_n_per_m, self.config.drive_kd_n_s_per_m, self.config.plant.tau_max_n
+        tau = []
+        for t, q, (j0, j1, j2, j3) in ((t0, q0, jd[0]), (t1, q1, jd[1]), (t2, q2, jd[2]), (t3, q3, jd[3])):
+            f = kp * (t - q) - kd * (j0 * v0 + j1 * v1 + j2 * v2 + j3 * v3)
+            tau.append(-limit if f < -limit else limit if f > limit else f)
+        return tau
 
-    def _sample_mocap(self) -> None:
+    def _sample_mocap(self, t0: float | None = None, y0: list[float] | None = None) -> None:
+        """The pose at the sample time, within the plant step from (t0, y0) that reached it.
+
+        The plant moves at a constant rate within a step, so the pose at the 120 Hz clock's tick is
+        the linear interpolation of the step's ends (without t0, y0: the current pose).
+        """
         plant = self._plant
+        t_m = self._next_mocap
         self._next_mocap += self._mocap_period
         if self.faults.pose_frozen:
             return
         n0, n1, n2, n3 = self._rng.normal(0.0, 1.0, 4).tolist()
-        (s0, s1, s2, s3), (y0, y1, y2, y3) = self._mocap_sigma, plant._y
-        y = np.array([y0 + n0 * s0, y1 + n1 * s1, y2 + n2 * s2, y3 + n3 * s3])
+        (s0, s1, s2, s3), (p0, p1, p2, p3) = self._mocap_sigma, plant._y
+        if y0 is not None and t0 is not None and t_m < plant.t_s:
+            a = max(0.0, (t_m - t0) / (plant.t_s - t0))
+            (o0, o1, o2, o3), b = y0, 1.0 - a
+            p0, p1, p2, p3 = b * o0 + a * p0, b * o1 + a * p1, b * o2 + a * p2, b * o3 + a * p3
+        else:
+            t_m = plant.t_s
+        y = np.array([p0 + n0 * s0, p1 + n1 * s1, p2 + n2 * s2, p3 + n3 * s3])
         if self.faults.pose_nan:
             y = np.full(4, np.nan)
-        self._pose = PoseSample(plant.t_s, y)
+        self._pose = PoseSample(t_m, y)
 
     # PoseSource
     def read_pose(self) -> PoseSample:
         return self._pose
 
     # WrenchSource
-    def _wrench_raw(self) -> Array:
-        return (
-            pose_to_platform_wrench(self._w_patient, self._plant._y)
-            + self._ft_bias
-            + self._rng.normal(0.0, 1.0, 6) * self._ft_sigma
-        )
+    def _wrench_raw(self) -> list[float]:
+        w0, w1, w2, w3, w4, w5 = pose_to_platform_wrench_floats(self._w_patient, self._plant._y)
+        b0, b1, b2, b3, b4, b5 = self._ft_bias
+        s0, s1, s2, s3, s4, s5 = self._ft_sigma
+        n0, n1, n2, n3, n4, n5 = self._rng.normal(0.0, 1.0, 6).tolist()
+        return [
+            w0 + b0 + n0 * s0,
+            w1 + b1 + n1 * s1,
+            w2 + b2 + n2 * s2,
+            w3 + b3 + n3 * s3,
+            w4 + b4 + n4 * s4,
+            w5 + b5 + n5 * s5,
+        ]
 
     def read_wrench(self) -> WrenchSample:
         if self.faults.wrench_frozen and self._wrench_last is not None:
             return self._wrench_last
-        w = np.full(6, np.nan) if self.faults.wrench_nan else self._wrench_raw() - self._ft_tare
+        if self.faults.wrench_nan:
+            w = np.full(6, np.nan)
+        else:
+            (r0, r1, r2, r3, r4, r5), (t0, t1, t2, t3, t4, t5) = self._wrench_raw(), self._ft_tare
+            w = np.array([r0 - t0, r1 - t1, r2 - t2, r3 - t3, r4 - t4, r5 - t5])
         self._wrench_last = WrenchSample(self._plant.t_s, w)
         return self._wrench_last
 
     def tare(self) -> None:
         """Zero the sensor on the mean of 100 samples (0.1 s at the sensor's 1 kHz), as one does in practice."""
-        self._ft_tare = np.mean([self._wrench_raw() for _ in range(100)], axis=0)
+        self._ft_tare = np.mean([self._wrench_raw() for _ in range(100)], axis=0).tolist()
 
     # Actuators
     def read_positions(self) -> Array:
@@ -194,6 +239,7 @@ class SimRobot:
         target = np.clip(q, geom.q_min, geom.q_max)
         if self._enabled:
             self._q_target = target
+            self._q_target_floats = target.tolist()
         return target
 
     def enable(self) -> None:
@@ -207,6 +253,8 @@ class SimRobot:
         self._plant.set_brake(True)
 
     def fault(self) -> str | None:
+        if True not in self._plant.end_stop:
+            return None
         for i, stop in enumerate(self._plant.end_stop):
             if stop:
                 return f"actuator {i + 1} is at its end stop"

@@ -109,6 +109,9 @@ class Patient:
         self._k = list(spec.stiffness)
         self._d = list(spec.damping)
         self._rest = [float(v) for v in (spec.rest_pose if spec.rest_pose is not None else np.asarray(y_start))]
+        self._passive = any(v != 0.0 for v in self._k + self._d)
+        self.none = not self._passive and all(v == 0.0 for w in self._w for v in w)  # W_ext = 0 at all times
+        self._seg = 0  # the script segment of the last call (time only moves on)
 
     def active(self, t_s: float) -> list[float]:
         """The scripted push at time t_s (piecewise linear, held after the last breakpoint)."""
@@ -117,13 +120,23 @@ class Patient:
             return [0.0, 0.0, 0.0, 0.0]
         if t_s >= ts[-1]:
             return list(self._w[-1])
-        k = bisect.bisect_right(ts, t_s) - 1
+        k = self._seg
+        if not ts[k] <= t_s < ts[k + 1]:
+            k = self._seg = bisect.bisect_right(ts, t_s) - 1
         a = (t_s - ts[k]) / (ts[k + 1] - ts[k])
-        w0, w1 = self._w[k], self._w[k + 1]
-        return [w0[i] + a * (w1[i] - w0[i]) for i in range(4)]
+        (p0, p1, p2, p3), (n0, n1, n2, n3) = self._w[k], self._w[k + 1]
+        return [p0 + a * (n0 - p0), p1 + a * (n1 - p1), p2 + a * (n2 - p2), p3 + a * (n3 - p3)]
 
     def force(self, t_s: float, y: list[float], yd: list[float]) -> list[float]:
         """W_ext [N, N, N·m, N·m] at time t_s, pose y and rate yd."""
-        w = self.active(t_s)
-        k, d, rest = self._k, self._d, self._rest
-        return [w[i] - k[i] * (y[i] - rest[i]) - d[i] * yd[i] for i in range(4)]
+        w0, w1, w2, w3 = self.active(t_s)
+        if not self._passive:  # no leg: the push alone (k = d = 0 would subtract only zeros)
+            return [w0, w1, w2, w3]
+        (k0, k1, k2, k3), (d0, d1, d2, d3), (r0, r1, r2, r3) = self._k, self._d, self._rest
+        (y0, y1, y2, y3), (v0, v1, v2, v3) = y, yd
+        return [
+            w0 - k0 * (y0 - r0) - d0 * v0,
+            w1 - k1 * (y1 - r1) - d1 * v1,
+            w2 - k2 * (y2 - r2) - d2 * v2,
+            w3 - k3 * (y3 - r3) - d3 * v3,
+        ]
