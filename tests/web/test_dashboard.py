@@ -38,11 +38,13 @@ class Stack:
 
     def __init__(self, tmp: Path) -> None:
         self.tmp = tmp
-        core_port = free_port()
+        core_port, viewer_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{free_port()}"
+        self.viewer_url = f"http://127.0.0.1:{viewer_port}"
         self.env = environ(tmp, f"sqlite:///{tmp / 'genu.db'}") | {
             "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{core_port}",
             "GENU_ROBOT": ROBOT,
+            "GENU_VIEWER_URL": self.viewer_url,
         }
         self.procs: list[subprocess.Popen] = []
         self.records: dict[str, int] = {}
@@ -54,6 +56,9 @@ class Stack:
             "core", "core", "--robot", ROBOT, "--listen", f"tcp/127.0.0.1:{core_port}", "--log-dir", str(tmp / "logs")
         )
         self._spawn("api", "api", "--port", self.url.rsplit(":", 1)[1])
+        self._spawn(
+            "viewer", "viewer", "--robot", ROBOT, "--port", str(viewer_port), "--connect", f"tcp/127.0.0.1:{core_port}"
+        )
         self._wait_ready()
         r = httpx.post(f"{self.url}/api/v1/auth/login", data={"username": USER, "password": PASSWORD})
         assert r.status_code == 200, r.text
@@ -75,7 +80,8 @@ class Stack:
             try:
                 r = httpx.get(f"{self.url}/healthz", timeout=2.0)
                 if r.status_code == 200 and r.json()["core"] == "up":
-                    return
+                    if httpx.get(self.viewer_url, timeout=2.0).status_code == 200:
+                        return
             except httpx.TransportError:
                 pass
             assert time.monotonic() < deadline, f"the stack did not come up: {self.log('api')}"
@@ -335,13 +341,34 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
     expect(tab.locator("#det-jd-value")).to_have_text(re.compile(r"^\d\.\d{4}$"))
     expect(tab.locator("#evader-light")).to_have_attribute("data-on", re.compile("true|false"))
     expect(tab.locator("#singpin-light")).to_have_attribute("data-on", re.compile("true|false"))
-    expect(tab.locator("#viewer-frame")).to_be_hidden()  # this server has no viewer_url
-    time.sleep(2.5)  # two windows of the rate meter
-    rate = tab.locator("#live-rate")
-    fps, mps = float(rate.get_attribute("data-fps") or 0), float(rate.get_attribute("data-mps") or 0)
-    print(f"live page: plots {fps} fps, stream {mps} msg/s")
-    assert fps >= 10 and mps >= 10, rate.text_content()
-    page.shot("live")
+    # the real 3D view (genu viewer on the same core) is embedded and drawing while the plots run
+    frame = tab.locator("#viewer-frame")
+    expect(frame).to_be_visible()
+    assert frame.get_attribute("src", timeout=5_000).startswith(stack.viewer_url)
+    view = tab.frame_locator("#viewer-frame")
+    expect(view.locator("canvas").first).to_be_attached(timeout=60_000)
+    expect(view.get_by_text(re.compile(r"\(limbs \d–\d\)")).first).to_be_visible(timeout=60_000)
+    rates = {}
+    for shown in (True, False):
+        if not shown:
+            tab.click("#viewer-toggle")
+            expect(frame).to_be_hidden()
+            expect(tab.locator("#viewer-toggle")).to_have_text("Show 3D view")
+        time.sleep(2.5)  # two windows of the rate meter
+        rate = tab.locator("#live-rate")
+        rates[shown] = float(rate.get_attribute("data-fps") or 0), float(rate.get_attribute("data-mps") or 0)
+        if shown:
+            page.shot("live")
+    print(f"live page: plots {rates[True][0]} fps, stream {rates[True][1]} msg/s with the 3D view shown")
+    print(f"live page: plots {rates[False][0]} fps, stream {rates[False][1]} msg/s with it hidden")
+    # the page's own goal holds with the view hidden; shown, both share the tab's renderer, which draws the
+    # view in software here (headless, --disable-gpu): slower, but the plots must keep moving
+    fps, mps = rates[False]
+    assert fps >= 10 and mps >= 10, rates
+    fps, mps = rates[True]
+    assert fps >= 5 and mps >= 10, rates
+    tab.click("#viewer-toggle")
+    expect(frame).to_be_visible()
 
     tab.click("#btn-pause")
     tab.wait_for_function("document.querySelector('#core-state').textContent === 'paused'")
@@ -439,25 +466,19 @@ def test_the_plot_module_redraws_four_plots_of_600_points_at_20_hz(page: Page) -
     assert ms < 25.0  # half the 50 ms a 20 Hz redraw may take
 
 
-def test_the_viewer_url_from_config_is_embedded_and_can_be_hidden(browser, stack: Stack) -> None:
+def test_a_server_without_a_viewer_says_so_on_the_live_page(browser, stack: Stack) -> None:
     other = Page(browser, stack)
     try:
 
-        def with_viewer(route) -> None:
-            body = route.fetch().json() | {"viewer_url": f"{stack.url}/healthz"}
-            route.fulfill(json=body)
+        def without_viewer(route) -> None:
+            route.fulfill(json=route.fetch().json() | {"viewer_url": None})
 
-        other.tab.route("**/api/v1/config", with_viewer)
+        other.tab.route("**/api/v1/config", without_viewer)
         other.login()
         other.go(f"/live/{stack.records['session']}")
-        frame = other.tab.locator("#viewer-frame")
-        expect(frame).to_be_visible()
-        expect(frame).to_have_attribute("src", f"{stack.url}/healthz")
-        other.tab.click("#viewer-toggle")
-        expect(frame).to_be_hidden()
-        expect(other.tab.locator("#viewer-toggle")).to_have_text("Show 3D view")
-        other.tab.click("#viewer-toggle")
-        expect(frame).to_be_visible()
+        expect(other.tab.get_by_text("3D view not configured on this server")).to_be_visible()
+        expect(other.tab.locator("#viewer-frame")).to_be_hidden()
+        expect(other.tab.locator("#viewer-toggle")).to_have_count(0)
         assert not other.errors, other.errors
     finally:
         other.context.close()
