@@ -9,7 +9,8 @@ load), with this interpreter, except bench_dmp, which needs movement_primitives 
 .venv-bench/bin/python; that environment is created here with the four commands of bench/requirements.txt
 when it cannot import movement_primitives.  Every benchmark appends its figures as JSON lines to the file
 named by $GENU_BENCH_JSON (bench/_record.py).  The full run uses each benchmark's defaults except
-bench_loop's 10 minutes; --quick shortens the long ones (minutes in all, not the issue's figures).
+bench_loop's 10 minutes and bench_viewer_memory's hour; --quick shortens the long ones (minutes in all, not the
+issue's figures).
 
 report.md holds the machine, one table of every figure (median, p99, the peer's, the goal and the verdict),
 the plots and each benchmark's captured output.  Exit status 1 when a benchmark could not run (crashed,
@@ -67,6 +68,14 @@ BENCHES = (
     # shortens only the timing: fewer runs, fewer seconds
     Bench("bench_export", quick_args=("--runs", "2"), quick_timeout_s=450.0, optional=True),  # 290 s seen
     Bench("bench_api_read", quick_args=("--seconds", "5"), optional=True),
+    # the hour of the 3D view with a browser on it; --quick only shows the figures are there
+    Bench(
+        "bench_viewer_memory",
+        args=("--minutes", "60"),
+        quick_args=("--minutes", "2", "--sample-s", "20"),
+        timeout_s=3600 + 600,
+        quick_timeout_s=400.0,
+    ),
     Bench(
         "bench_loop",
         args=("--minutes", f"{LOOP_MINUTES:g}"),
