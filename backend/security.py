@@ -2,7 +2,8 @@
 
 Tokens are opaque: 32 random bytes (``secrets.token_urlsafe``) given to the client once; the database keeps
 only their SHA-256, with an expiry (``Settings.token_ttl_s``). So no signing secret needs managing, a
-database leak reveals no usable token, and a token can be revoked by deleting its row.
+database leak reveals no usable token, and a token can be revoked by deleting its row (the API, which caches
+lookups for a few seconds, sees a row deleted by another process within ``backend.token_cache.TTL_S``).
 """
 
 from __future__ import annotations

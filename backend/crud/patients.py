@@ -8,7 +8,7 @@ from sqlalchemy import func, or_, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from backend.crud import audit
+from backend.crud import audit, pages
 from backend.crud.errors import Conflict, NotFound
 from db.base import utcnow
 from db.models import Patient, User
@@ -25,10 +25,11 @@ def get_patient(session: Session, patient_id: int) -> Patient:
 
 
 def list_patients(
-    session: Session, search: str | None, archived: bool, skip: int, limit: int
-) -> tuple[list[Patient], int]:
+    session: Session, search: str | None, archived: bool, skip: int, limit: int, fields: tuple[str, ...] | None = None
+) -> tuple[list[Any], int]:
     """Ordered by code. ``search`` matches code or name, case-insensitively, anywhere; archived patients
-    are included only when ``archived`` is true."""
+    are included only when ``archived`` is true. The page is of ``Patient`` instances, or with ``fields`` of
+    dicts of those columns alone (no ORM instances: cheaper)."""
     q = select(Patient)
     if not archived:
         q = q.where(Patient.archived_at.is_(None))
@@ -36,8 +37,13 @@ def list_patients(
         pattern = "%" + search.lower().replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
         code, name = func.lower(Patient.code), func.lower(Patient.name)
         q = q.where(or_(code.like(pattern, escape="\\"), name.like(pattern, escape="\\")))
-    count = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    return list(session.scalars(q.order_by(Patient.code).offset(skip).limit(limit)).all()), count
+    page = q.order_by(Patient.code).offset(skip).limit(limit)
+    if fields is not None:
+        cols = page.with_only_columns(*(getattr(Patient, f) for f in fields))
+        rows: list[Any] = [dict(zip(fields, row, strict=True)) for row in session.execute(cols)]
+    else:
+        rows = list(session.scalars(page).all())
+    return rows, pages.total(session, q, skip, limit, len(rows))
 
 
 def _code_taken(session: Session, code: str, other_than: int | None = None) -> bool:

@@ -13,7 +13,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, defer
 
 from backend import feasibility as feas
-from backend.crud import audit
+from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
 from db.models import Patient, Profile, User
 
@@ -49,9 +49,9 @@ def list_profiles(
         q = q.where(Profile.name == name)
     if patient_id is not None:
         q = q.where(Profile.patient_id == patient_id)
-    count = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    q = q.add_columns(_HAS_FORCE).options(*_NO_TABLES).order_by(Profile.name, Profile.version)
-    return [(p, has_force) for p, has_force in session.execute(q.offset(skip).limit(limit))], count
+    page = q.add_columns(_HAS_FORCE).options(*_NO_TABLES).order_by(Profile.name, Profile.version)
+    rows = [(p, has_force) for p, has_force in session.execute(page.offset(skip).limit(limit))]
+    return rows, pages.total(session, q, skip, limit, len(rows))
 
 
 def snapshot(p: Profile) -> dict[str, Any]:

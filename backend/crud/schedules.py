@@ -8,10 +8,10 @@ from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select, text
+from sqlalchemy import select, text
 from sqlalchemy.orm import Session
 
-from backend.crud import audit
+from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
 from db.base import utcnow
 from db.models import Patient, Profile, Schedule, User
@@ -51,8 +51,10 @@ def list_schedules(
     cancelled: bool,
     skip: int,
     limit: int,
-) -> tuple[list[Schedule], int]:
-    """Ordered by start; ``from``/``to`` keep the schedules overlapping [from, to)."""
+    fields: tuple[str, ...] | None = None,
+) -> tuple[list[Any], int]:
+    """Ordered by start; ``from``/``to`` keep the schedules overlapping [from, to). The page is of
+    ``Schedule`` instances, or with ``fields`` of dicts of those columns alone (no ORM instances: cheaper)."""
     q = select(Schedule)
     if patient_id is not None:
         q = q.where(Schedule.patient_id == patient_id)
@@ -64,9 +66,13 @@ def list_schedules(
         q = q.where(Schedule.start < start_to)
     if not cancelled:
         q = q.where(Schedule.status == "scheduled")
-    count = session.scalar(select(func.count()).select_from(q.subquery())) or 0
-    rows = session.scalars(q.order_by(Schedule.start, Schedule.id).offset(skip).limit(limit)).all()
-    return list(rows), count
+    page = q.order_by(Schedule.start, Schedule.id).offset(skip).limit(limit)
+    if fields is not None:
+        cols = page.with_only_columns(*(getattr(Schedule, f) for f in fields))
+        rows: list[Any] = [dict(zip(fields, row, strict=True)) for row in session.execute(cols)]
+    else:
+        rows = list(session.scalars(page).all())
+    return rows, pages.total(session, q, skip, limit, len(rows))
 
 
 def _profile_for(session: Session, patient_id: int, profile_id: int) -> Profile:

@@ -6,11 +6,11 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session as DbSession
 
 from backend.core_link import CoreLink
-from backend.crud import audit
+from backend.crud import audit, pages
 from backend.crud.errors import Conflict, NotFound
 from backend.crud.profiles import table
 from backend.crud.schedules import get_schedule, resample
@@ -36,12 +36,21 @@ def get_session(db: DbSession, session_id: int) -> Session:
     return s
 
 
-def list_sessions(db: DbSession, schedule_id: int | None, skip: int, limit: int) -> tuple[list[Session], int]:
+def list_sessions(
+    db: DbSession, schedule_id: int | None, skip: int, limit: int, fields: tuple[str, ...] | None = None
+) -> tuple[list[Any], int]:
+    """Ordered by id. The page is of ``Session`` instances, or with ``fields`` of dicts of those columns
+    alone (no ORM instances: cheaper)."""
     q = select(Session)
     if schedule_id is not None:
         q = q.where(Session.schedule_id == schedule_id)
-    count = db.scalar(select(func.count()).select_from(q.subquery())) or 0
-    return list(db.scalars(q.order_by(Session.id).offset(skip).limit(limit)).all()), count
+    page = q.order_by(Session.id).offset(skip).limit(limit)
+    if fields is not None:
+        cols = page.with_only_columns(*(getattr(Session, f) for f in fields))
+        rows: list[Any] = [dict(zip(fields, row, strict=True)) for row in db.execute(cols)]
+    else:
+        rows = list(db.scalars(page).all())
+    return rows, pages.total(db, q, skip, limit, len(rows))
 
 
 def load_request(profile: Profile, params: dict[str, Any], key: str) -> dict[str, Any]:

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from datetime import timedelta
+from datetime import datetime, timedelta
 
-from sqlalchemy import delete, func, select
+from sqlalchemy import bindparam, delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from backend import security
 from backend.crud import audit
 from backend.crud.errors import Conflict, NotFound
+from backend.token_cache import Principal
 from db.base import utcnow
 from db.models import ROLES, ApiToken, User
 
@@ -98,3 +99,20 @@ def user_for_token(session: Session, token: str) -> User | None:
     if row is None or row.expires_at <= utcnow() or not row.user.active:
         return None
     return row.user
+
+
+# built once: its SQL (and cache key) is computed once, not per request
+_ACCOUNT_FOR_DIGEST = (
+    select(User.id, User.name, User.role, User.active, User.created_at, ApiToken.expires_at)
+    .join(User, ApiToken.user_id == User.id)
+    .where(ApiToken.token_hash == bindparam("digest"))
+)
+
+
+def account_for_digest(session: Session, digest: str) -> tuple[Principal, datetime] | None:
+    """``user_for_token`` by the token's digest, as a plain ``Principal`` and the token's expiry (for the
+    token cache); None for an unknown or expired token or an inactive account."""
+    row = session.execute(_ACCOUNT_FOR_DIGEST, {"digest": digest}).first()
+    if row is None or row.expires_at <= utcnow() or not row.active:
+        return None
+    return Principal(row.id, row.name, row.role, row.active, row.created_at), row.expires_at

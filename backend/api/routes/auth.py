@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi import APIRouter, Depends, HTTPException, Request, status
 from fastapi.security import OAuth2PasswordRequestForm
 
+from backend import security
 from backend.crud import users as crud
 from backend.deps import CurrentUser, SessionDep, SettingsDep, bearer_token
 from backend.schemas.auth import Token
@@ -30,13 +31,18 @@ def login(session: SessionDep, settings: SettingsDep, form: Annotated[OAuth2Pass
 
 
 @router.get("/me")
-def me(user: CurrentUser) -> UserPublic:
+async def me(user: CurrentUser) -> UserPublic:
     """The account holding the token (any role)."""
-    return UserPublic.model_validate(user)
+    return UserPublic.model_validate(user)  # no I/O (the account is at hand): on the event loop
 
 
 @router.post("/logout", status_code=status.HTTP_204_NO_CONTENT)
-def logout(session: SessionDep, user: CurrentUser, token: Annotated[str, Depends(bearer_token)]) -> None:
+def logout(
+    request: Request, session: SessionDep, user: CurrentUser, token: Annotated[str, Depends(bearer_token)]
+) -> None:
     """Revokes the token sent (the account's other tokens stay valid); it is a 401 from then on."""
     # token is set: CurrentUser has refused a request without one
-    crud.logout(session, user, token)
+    try:
+        crud.logout(session, user, token)
+    finally:
+        request.app.state.token_cache.forget_token(security.token_digest(token))

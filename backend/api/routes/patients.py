@@ -6,10 +6,12 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query, status
+from pydantic import TypeAdapter
+from sqlalchemy.orm import Session
 
 from backend import records
 from backend.crud import patients as crud
-from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.patients import (
     PatientCreate,
@@ -23,8 +25,22 @@ from backend.schemas.patients import (
 router = APIRouter(prefix="/patients", tags=["patients"])
 
 
+_FIELDS = tuple(PatientPublic.model_fields)
+_PAGE = TypeAdapter(list[PatientPublic])
+
+
+def _page(session: Session, q: str | None, archived: bool, skip: int, limit: int) -> PatientsPublic:
+    rows, count = crud.list_patients(session, q, archived, skip, limit, fields=_FIELDS)  # columns, not instances
+    return PatientsPublic(data=_PAGE.validate_python(rows), count=count)
+
+
+def _one(session: Session, patient_id: int) -> PatientPublic:
+    return PatientPublic.model_validate(crud.get_patient(session, patient_id))
+
+
+# The two reads are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
 @router.get("")
-def list_patients(
+async def list_patients(
     session: SessionDep,
     _: ReaderUser,
     q: Annotated[str | None, Query(max_length=128, description="part of the code or name")] = None,
@@ -32,8 +48,7 @@ def list_patients(
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> PatientsPublic:
-    rows, count = crud.list_patients(session, q, archived, skip, limit)
-    return PatientsPublic(data=[PatientPublic.model_validate(p) for p in rows], count=count)
+    return await in_thread(session, _page, q, archived, skip, limit)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -43,8 +58,8 @@ def create_patient(session: SessionDep, user: TherapistUser, body: PatientCreate
 
 
 @router.get("/{patient_id}")
-def get_patient(session: SessionDep, _: ReaderUser, patient_id: Id) -> PatientPublic:
-    return PatientPublic.model_validate(crud.get_patient(session, patient_id))
+async def get_patient(session: SessionDep, _: ReaderUser, patient_id: Id) -> PatientPublic:
+    return await in_thread(session, _one, patient_id)
 
 
 @router.patch("/{patient_id}")

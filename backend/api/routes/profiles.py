@@ -7,10 +7,11 @@ from typing import Annotated, Literal
 
 import anyio
 from fastapi import APIRouter, File, Form, Query, UploadFile, status
+from sqlalchemy.orm import Session
 
 from backend.crud import profiles as crud
 from backend.crud.errors import TooLarge
-from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.profiles import ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS
@@ -45,8 +46,18 @@ def public(p: Profile, has_force: bool) -> ProfilePublic:
     )
 
 
+def _page(session: Session, name: str | None, patient_id: int | None, skip: int, limit: int) -> ProfilesPublic:
+    rows, count = crud.list_profiles(session, name, patient_id, skip, limit)
+    return ProfilesPublic(data=[public(p, has_force) for p, has_force in rows], count=count)
+
+
+def _one(session: Session, profile_id: int) -> ProfilePublic:
+    return public(*crud.describe_profile(session, profile_id))
+
+
+# The two descriptions are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
 @router.get("")
-def list_profiles(
+async def list_profiles(
     session: SessionDep,
     _: ReaderUser,
     name: Annotated[str | None, Query(max_length=128, description="exact name: all its versions")] = None,
@@ -54,8 +65,7 @@ def list_profiles(
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> ProfilesPublic:
-    rows, count = crud.list_profiles(session, name, patient_id, skip, limit)
-    return ProfilesPublic(data=[public(p, has_force) for p, has_force in rows], count=count)
+    return await in_thread(session, _page, name, patient_id, skip, limit)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -78,8 +88,8 @@ async def create_profile(
 
 
 @router.get("/{profile_id}")
-def get_profile(session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePublic:
-    return public(*crud.describe_profile(session, profile_id))
+async def get_profile(session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePublic:
+    return await in_thread(session, _one, profile_id)
 
 
 @router.get("/{profile_id}/table")

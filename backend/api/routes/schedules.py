@@ -5,18 +5,34 @@ from __future__ import annotations
 from typing import Annotated
 
 from fastapi import APIRouter, Query, status
+from pydantic import TypeAdapter
+from sqlalchemy.orm import Session
 
 from backend.crud import schedules as crud
 from backend.crud.errors import Invalid
-from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.schemas.common import DB_INT_MAX, Id, UtcDatetime
 from backend.schemas.schedules import ScheduleCreate, SchedulePublic, SchedulesPublic, ScheduleUpdate
 
 router = APIRouter(prefix="/schedules", tags=["schedules"])
 
 
+_FIELDS = tuple(SchedulePublic.model_fields)
+_PAGE = TypeAdapter(list[SchedulePublic])
+
+
+def _page(session: Session, *filters: object) -> SchedulesPublic:
+    rows, count = crud.list_schedules(session, *filters, fields=_FIELDS)  # columns, not ORM instances
+    return SchedulesPublic(data=_PAGE.validate_python(rows), count=count)
+
+
+def _one(session: Session, schedule_id: int) -> SchedulePublic:
+    return SchedulePublic.model_validate(crud.get_schedule(session, schedule_id))
+
+
+# The two reads are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
 @router.get("")
-def list_schedules(
+async def list_schedules(
     session: SessionDep,
     _: ReaderUser,
     patient_id: Annotated[Id | None, Query()] = None,
@@ -29,8 +45,7 @@ def list_schedules(
 ) -> SchedulesPublic:
     if start_from is not None and start_to is not None and start_to <= start_from:
         raise Invalid("to", "to: must be after from", source="query")
-    rows, count = crud.list_schedules(session, patient_id, robot, start_from, start_to, cancelled, skip, limit)
-    return SchedulesPublic(data=[SchedulePublic.model_validate(s) for s in rows], count=count)
+    return await in_thread(session, _page, patient_id, robot, start_from, start_to, cancelled, skip, limit)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -41,8 +56,8 @@ def create_schedule(session: SessionDep, user: TherapistUser, body: ScheduleCrea
 
 
 @router.get("/{schedule_id}")
-def get_schedule(session: SessionDep, _: ReaderUser, schedule_id: Id) -> SchedulePublic:
-    return SchedulePublic.model_validate(crud.get_schedule(session, schedule_id))
+async def get_schedule(session: SessionDep, _: ReaderUser, schedule_id: Id) -> SchedulePublic:
+    return await in_thread(session, _one, schedule_id)
 
 
 @router.patch("/{schedule_id}")

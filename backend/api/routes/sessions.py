@@ -7,11 +7,12 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request, Response, status
+from pydantic import TypeAdapter
 from sqlalchemy.orm import Session as DbSession
 
 from backend import exports, records
 from backend.crud import sessions as crud
-from backend.deps import ReaderUser, SessionDep, TherapistUser
+from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.sessions import (
     CommandReply,
@@ -35,21 +36,34 @@ def create_session(request: Request, db: SessionDep, user: TherapistUser, body: 
     return SessionPublic.model_validate(s)
 
 
+_FIELDS = tuple(SessionPublic.model_fields)
+_PAGE = TypeAdapter(list[SessionPublic])
+
+
+def _page(db: DbSession, schedule_id: int | None, skip: int, limit: int) -> SessionsPublic:
+    rows, count = crud.list_sessions(db, schedule_id, skip, limit, fields=_FIELDS)  # columns, not instances
+    return SessionsPublic(data=_PAGE.validate_python(rows), count=count)
+
+
+def _one(db: DbSession, session_id: int) -> SessionPublic:
+    return SessionPublic.model_validate(crud.get_session(db, session_id))
+
+
+# The two reads are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
 @router.get("")
-def list_sessions(
+async def list_sessions(
     db: SessionDep,
     _: ReaderUser,
     schedule_id: Annotated[int | None, Query(ge=1, le=DB_INT_MAX)] = None,
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> SessionsPublic:
-    rows, count = crud.list_sessions(db, schedule_id, skip, limit)
-    return SessionsPublic(data=[SessionPublic.model_validate(s) for s in rows], count=count)
+    return await in_thread(db, _page, schedule_id, skip, limit)
 
 
 @router.get("/{session_id}")
-def get_session(db: SessionDep, _: ReaderUser, session_id: Id) -> SessionPublic:
-    return SessionPublic.model_validate(crud.get_session(db, session_id))
+async def get_session(db: SessionDep, _: ReaderUser, session_id: Id) -> SessionPublic:
+    return await in_thread(db, _one, session_id)
 
 
 @router.get("/{session_id}/ticks")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Request, status
 
 from backend.crud import users as crud
 from backend.deps import AdminUser, SessionDep
@@ -37,7 +37,10 @@ def get_user(session: SessionDep, _: AdminUser, user_id: Id) -> UserPublic:
 
 
 @router.patch("/{user_id}")
-def update_user(session: SessionDep, admin: AdminUser, user_id: Id, body: UserUpdate) -> UserPublic:
+def update_user(request: Request, session: SessionDep, admin: AdminUser, user_id: Id, body: UserUpdate) -> UserPublic:
     """Role, active flag and/or password; deactivation revokes the account's tokens."""
     changes = body.model_dump(exclude_unset=True)
-    return UserPublic.model_validate(crud.update_user(session, admin, user_id, changes))
+    try:
+        return UserPublic.model_validate(crud.update_user(session, admin, user_id, changes))
+    finally:  # the account's cached tokens: the next request sees the new role, or the revocation
+        request.app.state.token_cache.forget_user(user_id)
