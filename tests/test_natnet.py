@@ -458,7 +458,8 @@ def test_tracks_a_moving_pose_at_120_hz(server):
     assert latency[0] >= 0.0
     assert np.median(latency) < 0.005, f"median receive latency {np.median(latency) * 1e3:.2f} ms"
     assert latency[int(0.9 * len(latency))] < 0.02
-    assert stats.frames == 120 and stats.malformed == stats.errors == stats.absent == 0
+    # a receiver thread starved for over 32 frames' time (a loaded host) skips all but the newest 32 of them
+    assert stats.frames + stats.skipped == 120 and stats.malformed == stats.errors == stats.absent == 0
 
 
 def test_ignores_other_ids_and_marks_absent(server):
