@@ -33,7 +33,7 @@ def main() -> None:
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
     robot.enable()
     plant = robot._plant  # the bench measures the plant itself, below the driver interface
-    tau, w = np.zeros(4), np.zeros(4)
+    tau, w = [0.0] * 4, [0.0] * 4  # the plant takes plain floats, as the driver gives them
     print(f"{'benchmark':48s} {'median':>10s} {'p99':>10s}")
     med, p99 = per_call_us(lambda: plant.step(tau, w), 5000)
     print(f"{'plant step (2 ms)':48s} {med:8.1f}us {p99:8.1f}us")

@@ -70,3 +70,19 @@ class Admittance:
     def coupling(jd: Array, f_h: Array) -> Array:
         """f_C_adm = J_I^-1 J_D F_H with J_I = I (eq. 27): the Cartesian admittance in joint space."""
         return jd @ f_h
+
+    @staticmethod
+    def coupling_floats(jd: list[list[float]], f_h: list[float]) -> list[float]:
+        """``coupling`` with J_D's rows and F_H as plain lists (the tick's path).
+
+        Each row's four products are summed as (0 + 2) + (1 + 3): the 4-wide SIMD sum of the BLAS
+        dgemv that numpy runs for ``jd @ f_h``, so the result keeps its bits.
+        """
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = jd
+        f0, f1, f2, f3 = f_h
+        return [
+            (a0 * f0 + a2 * f2) + (a1 * f1 + a3 * f3),
+            (b0 * f0 + b2 * f2) + (b1 * f1 + b3 * f3),
+            (c0 * f0 + c2 * f2) + (c1 * f1 + c3 * f3),
+            (d0 * f0 + d2 * f2) + (d1 * f1 + d3 * f3),
+        ]

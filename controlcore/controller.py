@@ -24,10 +24,18 @@ from numpy.typing import ArrayLike, NDArray
 
 from controlcore.admittance import Admittance, admittance_design
 from controlcore.dmp import DMP, design_msd
-from controlcore.dynamics import BodyParams, platform_wrench_to_pose
+from controlcore.dynamics import BodyParams, platform_wrench_to_pose, platform_wrench_to_pose_floats
 from controlcore.evader import Evader, EvaderParams, Score
 from controlcore.force_profile import ForceProfile
-from controlcore.kinematics import PAPER_GEOMETRY, Geometry, PoseIndices, evaluate_pose, omega_min_many
+from controlcore.kinematics import (
+    PAPER_GEOMETRY,
+    Geometry,
+    PoseIndices,
+    evaluate_pose,
+    evaluate_pose_floats,
+    omega_min_many,
+)
+from controlcore.linalg4 import lapack_solve
 from controlcore.pdg import PDGController, PDGGains
 from controlcore.tracking import reference_lengths
 
@@ -108,16 +116,20 @@ class ControllerConfig:
         return cls(**overrides)  # type: ignore[arg-type]
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Measurement:
-    """What the drivers gave this tick: encoder lengths [m], the measured pose, the F/T wrench in {M}."""
+    """What the drivers gave this tick: encoder lengths [m], the measured pose, the F/T wrench in {M}.
+
+    This and TickOutput are built once per tick each, so they are not frozen: a frozen dataclass's
+    __init__ sets each field through object.__setattr__, at three times the cost.
+    """
 
     q: Array
     y: Array
     wrench: Array
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class TickOutput:
     tau: Array  # N, the actuator command
     q_ref: Array  # m, the DMP output after the range saturator
@@ -193,27 +205,26 @@ class Controller:
         """The 100 Hz step; ``rate`` < 1 slows the phase (1 runs the exercise as learned, 0 halts it).
 
         The 4-vectors go through it as plain floats, unrolled (a numpy call on 4 floats costs several
-        times its arithmetic); the products and solves with J_D stay in numpy.  Every result is the one
-        of the array expressions to the last bit: the same operations in the same order.
+        times its arithmetic); the solves with J_D stay LAPACK's.  Every result is the one of the array
+        expressions to the last bit: the same operations in the same order.
         """
         cfg = self.config
         y = m.y.tolist()
-        ind = evaluate_pose(y, cfg.geom)
+        ind, jd_rows = evaluate_pose_floats(*y, cfg.geom)
         jd = ind.jd
-        f_meas = -platform_wrench_to_pose(m.wrench, y)
+        w0, w1, w2, w3 = platform_wrench_to_pose_floats(m.wrench.tolist(), y[2], y[3])
+        f_meas = m0, m1, m2, m3 = [-w0, -w1, -w2, -w3]  # the robot's wrench on the patient: minus the reading
         r0, r1, r2, r3 = self.force.reference(self.dmp.x).tolist()
-        m0, m1, m2, m3 = f_meas.tolist()
         e_f = [r0 - m0, r1 - m1, r2 - m2, r3 - m3]  # e_F = F_ref - F_meas (eq. 14)
         singular = ind.omega_min_deg < cfg.evader.omega_lim_deg or abs(ind.det_jd) < cfg.evader.det_lim
         sing_pin = cfg.sing_pin_enabled and singular
         if cfg.admittance_enabled:
-            f_h = np.array(self.admittance.step_floats(e_f, sing_pin))
-            f_adm = Admittance.coupling(jd, f_h)
+            f_h = self.admittance.step_floats(e_f, sing_pin)
+            adm = Admittance.coupling_floats(jd_rows, f_h)  # f_C_adm = J_D F_H (eq. 27)
         else:
-            f_h = f_adm = np.zeros(4)
-        adm = f_adm.tolist()
+            f_h = adm = [0.0] * 4
         if cfg.evader_enabled:
-            eva = self.evader.update_floats(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, jd, adm))
+            eva = self.evader.update_floats(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, y, jd, adm))
         else:
             eva = [0.0] * 4
         (e0, e1, e2, e3), (a0, a1, a2, a3) = eva, adm
@@ -227,22 +238,23 @@ class Controller:
         ]
         self._q_hold = q_ref_arr = np.array(q_ref)
         tau = self.pdg.command_floats(q_ref, qd_ref, m.q.tolist(), y, jd)
+        # positional, in the fields' order (keywords cost the tick another microsecond)
         return TickOutput(
-            tau=np.array(tau),
-            q_ref=q_ref_arr,
-            qd_ref=np.array(qd_ref),
-            indices=ind,
-            f_eva=np.array(eva),
-            f_adm=f_adm,
-            f_h=f_h,
-            f_meas=f_meas,
-            evader_active=cfg.evader_enabled and self.evader.active,
-            sing_pin=sing_pin,
-            phase=self.dmp.x,
-            progress=min(1.0, self.dmp.n / (self.rows - 1)),
+            np.array(tau),  # tau
+            q_ref_arr,  # q_ref
+            np.array(qd_ref),  # qd_ref
+            ind,  # indices
+            np.array(eva),  # f_eva
+            np.array(adm),  # f_adm
+            np.array(f_h),  # f_h
+            np.array(f_meas),  # f_meas
+            cfg.evader_enabled and self.evader.active,  # evader_active
+            sing_pin,  # sing_pin
+            self.dmp.x,  # phase
+            min(1.0, self.dmp.n / (self.rows - 1)),  # progress
         )
 
-    def _scorer(self, m: Measurement, jd: Array, f_adm: list[float]) -> Score:
+    def _scorer(self, m: Measurement, y: list[float], jd: Array, f_adm: list[float]) -> Score:
         """The evader's look-ahead: next DMP reference per candidate, its pose to first order, Omega_min."""
         steps, geom = self.config.lookahead_steps, self.config.geom
 
@@ -259,7 +271,8 @@ class Controller:
                 inside.append(l0 <= n0 <= h0 and l1 <= n1 <= h1 and l2 <= n2 <= h2 and l3 <= n3 <= h3)
                 dq += (n0 - x0, n1 - x1, n2 - x2, n3 - x3)
             # the four candidates in one solve, J_D factorised once (LAPACK, as the array formulation)
-            y_next = (m.y + np.linalg.solve(jd, np.array(dq).reshape(4, 4).T).T).tolist()
-            return inside, omega_min_many(y_next, geom)
+            dy = lapack_solve(jd, np.array(dq).reshape(4, 4).T).T.tolist()
+            y0, y1, y2, y3 = y
+            return inside, omega_min_many([[y0 + d0, y1 + d1, y2 + d2, y3 + d3] for d0, d1, d2, d3 in dy], geom)
 
         return score

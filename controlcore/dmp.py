@@ -39,6 +39,7 @@ __all__ = [
     "design_msd",
     "zoh_coefficients",
     "zoh_msd",
+    "zoh_position",
     "zoh_step",
 ]
 
@@ -153,6 +154,21 @@ def zoh_step(coef: tuple, y: list, v: list, u: list, f_c: list | None = None) ->
         [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p00, p01, g0, y, v, u, strict=True)],
         [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p10, p11, g1, y, v, u, strict=True)],
     )
+
+
+def zoh_position(coef: tuple, y: list, v: list, u: list) -> list[float]:
+    """The position of zoh_step(coef, y, v, u) alone, by the same operations (a one-period look-ahead)."""
+    p00, p01, _, _, g0, _ = coef
+    if len(y) == 4:
+        (a0, a1, a2, a3), (b0, b1, b2, b3), (e0, e1, e2, e3) = p00, p01, g0
+        (y0, y1, y2, y3), (v0, v1, v2, v3), (u0, u1, u2, u3) = y, v, u
+        return [
+            a0 * y0 + b0 * v0 + e0 * u0,
+            a1 * y1 + b1 * v1 + e1 * u1,
+            a2 * y2 + b2 * v2 + e2 * u2,
+            a3 * y3 + b3 * v3 + e3 * u3,
+        ]
+    return [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p00, p01, g0, y, v, u, strict=True)]
 
 
 @dataclass(frozen=True)
@@ -374,6 +390,8 @@ class DMP:
 
     def free_response_floats(self, steps: int = 1) -> list[float]:
         """free_response as a list (the tick's look-ahead)."""
+        if steps == 1:
+            return zoh_position(self._coef, self._y, self._v, self._drive(self.x))
         y, v, x = self._y, self._v, self.x
         for k in range(steps):
             u = self._drive(x) if k == 0 else self._drives.get(x) or self._forcing_drive(x)

@@ -23,8 +23,10 @@ __all__ = [
     "BodyParams",
     "body_terms_floats",
     "gravity_force",
+    "gravity_force_floats",
     "mass_matrix",
     "platform_wrench_to_pose",
+    "platform_wrench_to_pose_floats",
     "pose_to_platform_wrench",
     "pose_to_platform_wrench_floats",
     "rotation",
@@ -94,13 +96,17 @@ def gravity_force(y: ArrayLike, body: BodyParams) -> Array:
     W_g = A^T (0, 0, -m g) with A = d p_G / dy: only A's z row matters, (0, 1, -r_x, n_x r_y) with
     r = R c the CoM offset in {F} (see _com_jacobians).
     """
-    th, ps = float(y[2]), float(y[3])  # type: ignore[index]
-    ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    return np.array(gravity_force_floats(float(y[2]), float(y[3]), body))  # type: ignore[index]
+
+
+def gravity_force_floats(theta: float, psi: float, body: BodyParams) -> list[float]:
+    """gravity_force at (theta, psi) as a plain list (the tick's PD+G)."""
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
     cx, cy, cz = body.com_m
     rx = ct * cp * cx - ct * sp * cy + st * cz
     ry = sp * cx + cp * cy
     mg = body.mass_kg * GRAVITY_M_S2
-    return np.array([0.0, -mg, mg * rx, -mg * st * ry])
+    return [0.0, -mg, mg * rx, -mg * st * ry]
 
 
 def body_terms_floats(theta: float, psi: float, body: BodyParams) -> tuple[list[float], list[float]]:
@@ -139,18 +145,21 @@ def platform_wrench_to_pose(wrench_m: ArrayLike, y: ArrayLike) -> Array:
 
     W = (f_x, f_z, m . e_y, m . n) of the wrench rotated into {F}; n = R e_z.
     """
-    fx, fy, fz, mx, my, mz = np.asarray(wrench_m, dtype=float).tolist()  # Python floats, as float(v)
-    th, ps = float(y[2]), float(y[3])  # type: ignore[index]
-    ct, st, cp, sp = math.cos(th), math.sin(th), math.cos(ps), math.sin(ps)
+    w = np.asarray(wrench_m, dtype=float).tolist()  # Python floats, as float(v)
+    return np.array(platform_wrench_to_pose_floats(w, float(y[2]), float(y[3])))  # type: ignore[index]
+
+
+def platform_wrench_to_pose_floats(wrench_m: list[float], theta: float, psi: float) -> list[float]:
+    """platform_wrench_to_pose of a wrench given as 6 plain floats, at (theta, psi) (the tick's path)."""
+    fx, fy, fz, mx, my, mz = wrench_m
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(psi), math.sin(psi)
     # rows of R = Ry(theta) Rz(psi) (kinematics.md sec. 2.2); n . R m = (R^T n) . m = e_z . m
-    return np.array(
-        [
-            ct * cp * fx - ct * sp * fy + st * fz,
-            -st * cp * fx + st * sp * fy + ct * fz,
-            sp * mx + cp * my,
-            mz,
-        ]
-    )
+    return [
+        ct * cp * fx - ct * sp * fy + st * fz,
+        -st * cp * fx + st * sp * fy + ct * fz,
+        sp * mx + cp * my,
+        mz,
+    ]
 
 
 def pose_to_platform_wrench(force: ArrayLike, y: ArrayLike) -> Array:

@@ -138,27 +138,45 @@ class Evader:
             self.pair = None
             return self._force
         i, j = pair
-        mag_i = mag_j = 0.0
-        for integ, e, de, on in ((i_om, e_om, de_om, on_om), (i_det, e_j, de_j, on_j)):
-            if on:
-                v_i, v_j = integ[i] + e * dt, integ[j] + e * dt
-                pd = p.kp * e + p.kd * de
-                mag_i += pd + ki * v_i
-                mag_j += pd + ki * v_j
-            else:
-                v_i, v_j = max(integ[i] + e * dt, 0.0), max(integ[j] + e * dt, 0.0)
-                mag_i += ki * v_i
-                mag_j += ki * v_j
-            integ[i], integ[j] = v_i, v_j
-        mag_i, mag_j = max(mag_i, 0.0), max(mag_j, 0.0)
-        candidates = [self._force.copy() for _ in _DIRS]
-        for c, (d_i, d_j) in zip(candidates, _DIRS, strict=True):
-            c[i], c[j] = d_i * mag_i, d_j * mag_j
+        # eqs. 20, 22, 23 for limbs i and j, unrolled over the two indices: P + D + I for an index below
+        # its limit, the integral alone, discharging and clamped at 0 (max(v, 0.0) without the call),
+        # for one above it
+        s_om, s_j = e_om * dt, e_j * dt
+        o_i, o_j, j_i, j_j = i_om[i] + s_om, i_om[j] + s_om, i_det[i] + s_j, i_det[j] + s_j
+        if on_om:
+            pd = p.kp * e_om + p.kd * de_om
+            mag_i, mag_j = 0.0 + (pd + ki * o_i), 0.0 + (pd + ki * o_j)
+        else:
+            o_i, o_j = (0.0 if o_i < 0.0 else o_i), (0.0 if o_j < 0.0 else o_j)
+            mag_i, mag_j = 0.0 + ki * o_i, 0.0 + ki * o_j
+        if on_j:
+            pd = p.kp * e_j + p.kd * de_j
+            mag_i, mag_j = mag_i + (pd + ki * j_i), mag_j + (pd + ki * j_j)
+        else:
+            j_i, j_j = (0.0 if j_i < 0.0 else j_i), (0.0 if j_j < 0.0 else j_j)
+            mag_i, mag_j = mag_i + ki * j_i, mag_j + ki * j_j
+        i_om[i], i_om[j], i_det[i], i_det[j] = o_i, o_j, j_i, j_j
+        mag_i, mag_j = (0.0 if mag_i < 0.0 else mag_i), (0.0 if mag_j < 0.0 else mag_j)
+        # eq. 24's four candidates, in the order of DIRECTIONS: d |f_C| for d = +1, -1 on limbs i and j
+        up_i, down_i, up_j, down_j = 1.0 * mag_i, -1.0 * mag_i, 1.0 * mag_j, -1.0 * mag_j
+        f = self._force
+        candidates = [f.copy(), f.copy(), f.copy(), f.copy()]
+        (c0, c1, c2, c3) = candidates
+        c0[i], c0[j], c1[i], c1[j] = up_i, up_j, up_i, down_j
+        c2[i], c2[j], c3[i], c3[j] = down_i, up_j, down_i, down_j
         inside, omega = score(candidates)
         value = list(omega)
         if any(inside):
             value = [v if o else -math.inf for v, o in zip(value, inside, strict=True)]
-        best = max(range(4), key=value.__getitem__)
+        # the first highest value, as max(range(4), key=value.__getitem__) finds it
+        v0, v1, v2, v3 = value
+        best, top = 0, v0
+        if v1 > top:
+            best, top = 1, v1
+        if v2 > top:
+            best, top = 2, v2
+        if v3 > top:
+            best = 3
         d_i, d_j = self._dirs[i], self._dirs[j]
         current = (0 if d_j > 0 else 1) if d_i > 0 else (2 if d_j > 0 else 3)
         if value[current] >= value[best]:

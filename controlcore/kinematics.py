@@ -36,6 +36,7 @@ __all__ = [
     "constraint_wrenches",
     "det_jd",
     "evaluate_pose",
+    "evaluate_pose_floats",
     "forward_kinematics",
     "forward_kinematics_table",
     "inverse_kinematics",
@@ -167,9 +168,13 @@ class FKResult:
     det_jd: float
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class PoseIndices:
-    """Everything the controller needs at one pose (scalar fast path)."""
+    """Everything the controller needs at one pose (scalar fast path).
+
+    Built on every tick, so not frozen: a frozen dataclass's __init__ sets each field through
+    object.__setattr__, at three times the cost.
+    """
 
     q: Array  # (4,) m
     jd: Array  # (4, 4) J_D = dq/dy
@@ -530,6 +535,13 @@ def _det_scalar(jd: list) -> float:
 def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
     """IK, J_D, det J_D and the six Omega_ij at one pose, as plain-float arithmetic (the tick's path)."""
     y0, y1, y2, y3 = map(float, y)  # type: ignore[arg-type]
+    return evaluate_pose_floats(y0, y1, y2, y3, geom)[0]
+
+
+def evaluate_pose_floats(
+    y0: float, y1: float, y2: float, y3: float, geom: Geometry = PAPER_GEOMETRY
+) -> tuple[PoseIndices, list[list[float]]]:
+    """evaluate_pose at a pose of plain floats, with J_D's rows also as plain lists (for the tick)."""
     q, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
     (a0, a1, a2, a3), (b0, b1, b2, b3), det = _adj_rows23_det(jd)
     # The six pairs unrolled in the order 12 13 14 23 24 34; a pure-translation OTS (a zero (a, b)
@@ -556,14 +568,17 @@ def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
     else:
         best_k = om.index(best)  # the first smallest, as the loop finds it
     (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23), j3 = jd
-    return PoseIndices(
-        q=np.array(q),
-        # from a flat list: a nested one costs numpy twice as much to convert
-        jd=np.array([j00, j01, j02, j03, j10, j11, j12, j13, j20, j21, j22, j23, *j3]).reshape(4, 4),
-        det_jd=det,
-        omega_deg=np.array(om),
-        omega_min_deg=best,
-        pair=OMEGA_PAIRS[best_k],
+    return (
+        PoseIndices(
+            np.array(q),
+            # from a flat list: a nested one costs numpy twice as much to convert
+            np.array([j00, j01, j02, j03, j10, j11, j12, j13, j20, j21, j22, j23, *j3]).reshape(4, 4),
+            det,
+            np.array(om),
+            best,
+            OMEGA_PAIRS[best_k],
+        ),
+        jd,
     )
 
 

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.dynamics import BodyParams, gravity_force
+from controlcore.dynamics import BodyParams, gravity_force_floats
 from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian
+from controlcore.linalg4 import lapack_solve1
 
 __all__ = ["PDGController", "PDGGains"]
 
@@ -75,7 +76,8 @@ class PDGController:
         """G(y) [N]: actuator forces that balance the model's gravity at pose y (J_D at y may be given)."""
         if jd is None:
             jd = lengths_and_jacobian(y, self.geom)[1]
-        return np.linalg.solve(jd.T, -gravity_force(y, self.body))
+        w0, w1, w2, w3 = gravity_force_floats(float(y[2]), float(y[3]), self.body)  # type: ignore[index]
+        return lapack_solve1(jd.T, [-w0, -w1, -w2, -w3])  # J_D^T G = -W_g
 
     def command(
         self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike, jd: Array | None = None

@@ -134,3 +134,11 @@ def test_coupling_is_jd_times_f_h():
     want = np.array([sum(jd[i, k] * f_h[k] for k in range(4)) for i in range(4)])
     np.testing.assert_allclose(Admittance.coupling(jd, f_h), want, rtol=1e-12)
     np.testing.assert_allclose(Admittance.coupling(jacobian(T2_POSE), np.zeros(4)), np.zeros(4))
+
+
+@pytest.mark.parametrize("seed", range(10))
+def test_coupling_floats_is_the_matrix_product_to_the_bit(seed):
+    rng = np.random.default_rng(seed)
+    jd = jacobian(T2_POSE + rng.normal(scale=0.02, size=4))
+    f_h = rng.normal(scale=10.0, size=4)
+    assert Admittance.coupling_floats(jd.tolist(), f_h.tolist()) == Admittance.coupling(jd, f_h).tolist()

@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import brentq
 from scipy.signal import cont2discrete
 
-from controlcore.dmp import DMP, PhaseBasis, design_msd, zoh_msd
+from controlcore.dmp import DMP, PhaseBasis, design_msd, zoh_coefficients, zoh_msd, zoh_position, zoh_step
 from controlcore.kinematics import inverse_kinematics
 from controlcore.profiles import lab_table
 
@@ -252,3 +252,12 @@ def test_stepping_before_fit_raises_runtime_error():
         dmp.step()
     with pytest.raises(RuntimeError):
         dmp.lookahead(np.zeros((4, 1)))
+
+
+@pytest.mark.parametrize("n", [4, 3])
+def test_zoh_position_is_zoh_steps_position(n):
+    rng = np.random.default_rng(n)
+    design = design_msd(np.full(n, 0.001), np.linspace(0.2, 0.4, n))
+    coef = zoh_coefficients(*zoh_msd(design, 0.01))
+    y, v, u = (rng.normal(size=n).tolist() for _ in range(3))
+    assert zoh_position(coef, y, v, u) == zoh_step(coef, y, v, u)[0]

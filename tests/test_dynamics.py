@@ -9,8 +9,10 @@ from controlcore.dynamics import (
     GRAVITY_M_S2,
     BodyParams,
     gravity_force,
+    gravity_force_floats,
     mass_matrix,
     platform_wrench_to_pose,
+    platform_wrench_to_pose_floats,
     pose_to_platform_wrench,
     rotation,
 )
@@ -105,3 +107,13 @@ def test_bad_gains_name_the_field():
         PDGGains(kp_n_per_m=(1.0, 2.0, 3.0))
     with pytest.raises(ValueError, match="tau_max_n"):
         PDGGains(tau_max_n=0.0)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_float_paths_are_the_array_functions(seed):
+    rng = np.random.default_rng(seed)
+    y = np.array([0.04, 0.7, 0.1, 0.05]) + rng.normal(scale=0.1, size=4)
+    w = rng.normal(scale=20.0, size=6)
+    body = BodyParams()
+    assert gravity_force_floats(y[2], y[3], body) == gravity_force(y, body).tolist()
+    assert platform_wrench_to_pose_floats(w.tolist(), y[2], y[3]) == platform_wrench_to_pose(w, y).tolist()

@@ -476,3 +476,11 @@ def test_within_limits_vectorised_agrees_with_the_violation_list(lab_dir):
     assert kin.within_limits(probes).tolist() == [not kin.limit_violations(p) for p in probes]
     assert kin.within_limits(probes).tolist() == [True, False, False, False]
     assert kin.within_limits(np.loadtxt(lab_dir / "ref_cart_TE0_CF1_VFS1.txt")).all()
+
+
+def test_evaluate_pose_floats_gives_the_indices_and_jd_rows():
+    for y, *_ in NAMED.values():
+        ind, rows = kin.evaluate_pose_floats(*map(float, y))
+        want = kin.evaluate_pose(y)
+        assert rows == want.jd.tolist() == ind.jd.tolist()
+        assert (ind.omega_min_deg, ind.pair, ind.det_jd) == (want.omega_min_deg, want.pair, want.det_jd)

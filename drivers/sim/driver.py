@@ -158,7 +158,7 @@ class SimRobot:
         self._next_mocap += self._mocap_period
         if self.faults.pose_frozen:
             return
-        n0, n1, n2, n3 = self._rng.normal(0.0, 1.0, 4).tolist()
+        n0, n1, n2, n3 = self._rng.standard_normal(4).tolist()
         (s0, s1, s2, s3), (p0, p1, p2, p3) = self._mocap_sigma, plant._y
         if y0 is not None and t0 is not None and t_m < plant.t_s:
             a = max(0.0, (t_m - t0) / (plant.t_s - t0))
@@ -180,7 +180,7 @@ class SimRobot:
         w0, w1, w2, w3, w4, w5 = pose_to_platform_wrench_floats(self._w_patient, self._plant._y)
         b0, b1, b2, b3, b4, b5 = self._ft_bias
         s0, s1, s2, s3, s4, s5 = self._ft_sigma
-        n0, n1, n2, n3, n4, n5 = self._rng.normal(0.0, 1.0, 6).tolist()
+        n0, n1, n2, n3, n4, n5 = self._rng.standard_normal(6).tolist()
         return [
             w0 + b0 + n0 * s0,
             w1 + b1 + n1 * s1,
@@ -220,15 +220,23 @@ class SimRobot:
 
     def command_force(self, tau_n: Array) -> Array:
         tau = np.asarray(tau_n, dtype=float)
-        values = tau.tolist()
-        if tau.shape != (4,) or not all(map(math.isfinite, values)):
+        if tau.shape != (4,):
+            raise ValueError("an actuator command is 4 finite forces in N")
+        t0, t1, t2, t3 = tau.tolist()
+        isfinite = math.isfinite
+        if not (isfinite(t0) and isfinite(t1) and isfinite(t2) and isfinite(t3)):
             raise ValueError("an actuator command is 4 finite forces in N")
         if not self._enabled:
             return np.zeros(4)
         self._q_target = None
-        limit = self.config.plant.tau_max_n
-        self._tau = [-limit if t < -limit else limit if t > limit else t for t in values]
-        return np.array(self._tau)
+        lim = self.config.plant.tau_max_n
+        # unrolled over the 4 actuators; a command within the limits is sent as it is
+        c0 = -lim if t0 < -lim else lim if t0 > lim else t0
+        c1 = -lim if t1 < -lim else lim if t1 > lim else t1
+        c2 = -lim if t2 < -lim else lim if t2 > lim else t2
+        c3 = -lim if t3 < -lim else lim if t3 > lim else t3
+        self._tau = sent = [c0, c1, c2, c3]
+        return tau.copy() if sent == [t0, t1, t2, t3] else np.array(sent)
 
     def command_position(self, q_m: Array) -> Array:
         """Position mode: the drives servo the lengths to q_m [m] (clipped to the actuator ranges)."""

@@ -177,7 +177,11 @@ class Plant:
         self.braked = on
 
     def step(self, tau_n: list[float], w_ext: list[float]) -> None:
-        """Advance one fixed step under actuator forces tau [N] and external generalized force W_ext."""
+        """Advance one fixed step under actuator forces tau [N] and external generalized force W_ext.
+
+        Both are 4 plain floats (the driver's lists): numpy scalars would work, but each operation on them
+        costs several times a float's.
+        """
         h = self._h
         if self._steps % self._body_every == 0:
             self._refresh_body()
@@ -198,7 +202,6 @@ class Plant:
         else:
             wa = wb = wc = wd = self._w_free
             fa, fb, fc, fd = tau_n
-            fa, fb, fc, fd = float(fa), float(fb), float(fc), float(fd)
         (lo0, lo1, lo2, lo3), (hi0, hi1, hi2, hi3) = lo, hi = self._q_lo, self._q_hi
         if lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2 and lo3 <= q3 <= hi3:
             if True in self.end_stop:
@@ -238,7 +241,6 @@ class Plant:
         # rhs = M_y v + J^T g + h (W_ext + W_g)
         n00, n01, n02, n03, n10, n11, n12, n13, n20, n21, n22, n23, n30, n31, n32, n33 = self._m_y
         e0, e1, e2, e3 = w_ext
-        e0, e1, e2, e3 = float(e0), float(e1), float(e2), float(e3)  # plain floats whatever the caller passed
         w0, w1, w2, w3 = self._w_g
         r0 = n00 * v0 + n01 * v1 + n02 * v2 + n03 * v3 + a0 * ga + b0 * gb + c0 * gc + d0 * gd + h * (e0 + w0)
         r1 = n10 * v0 + n11 * v1 + n12 * v2 + n13 * v3 + a1 * ga + b1 * gb + c1 * gc + d1 * gd + h * (e1 + w1)
