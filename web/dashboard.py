@@ -16,6 +16,11 @@ STATIC_DIR = Path(__file__).resolve().parent / "static"
 """index.html, app.css and js/*.js."""
 
 _REVALIDATE = {"Cache-Control": "no-cache"}
+# The page asks for an agent cluster of its own origin. Chromium then gives it a renderer process apart from the
+# embedded 3D view, which is served from another port of the same host (the same site, and so by default the
+# same process): the view's WebGL frames no longer hold up the page's main thread and its plots (headless
+# software rendering here: the plots drew 6-13 frames/s sharing the view's process, 20-25 in their own).
+_OWN_PROCESS = {"Origin-Agent-Cluster": "?1"}
 
 
 class _RevalidatedFiles(StaticFiles):
@@ -39,6 +44,6 @@ def mount(app: FastAPI) -> None:
 
     @app.api_route("/", methods=["GET", "HEAD"], include_in_schema=False)
     def dashboard_index() -> FileResponse:
-        return FileResponse(index, media_type="text/html", headers=_REVALIDATE)
+        return FileResponse(index, media_type="text/html", headers=_REVALIDATE | _OWN_PROCESS)
 
     app.mount("/static", _RevalidatedFiles(directory=STATIC_DIR), name="static")

@@ -34,6 +34,7 @@ __all__ = [
     "WARN_FACTOR",
     "RobotDrawing",
     "cylinder_mesh",
+    "icosphere_mesh",
     "limb_colors",
     "limb_severity",
     "pose_quaternion",
@@ -144,6 +145,47 @@ def cylinder_mesh(sides: int = 20) -> tuple[Array, NDArray[np.uint32]]:
         )
     )
     return vertices, faces.astype(np.uint32)
+
+
+_ICOSAHEDRON_FACES = (
+    (0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6),
+    (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
+    (8, 6, 7), (9, 8, 1),
+)  # fmt: skip
+
+
+def _split(vertices: list[Array], faces: list[tuple[int, int, int]]) -> list[tuple[int, int, int]]:
+    """Each face in four, through its edges' midpoints on the unit sphere (appended to ``vertices`` once each)."""
+    middle: dict[tuple[int, int], int] = {}
+
+    def mid(a: int, b: int) -> int:
+        key = (min(a, b), max(a, b))
+        if key not in middle:
+            m = vertices[a] + vertices[b]
+            vertices.append(m / np.linalg.norm(m))
+            middle[key] = len(vertices) - 1
+        return middle[key]
+
+    out = []
+    for a, b, c in faces:
+        ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
+        out += [(a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca)]
+    return out
+
+
+def icosphere_mesh(subdivisions: int = 2) -> tuple[Array, NDArray[np.uint32]]:
+    """A unit sphere: an icosahedron whose faces are split in four ``subdivisions`` times, each new vertex
+    pushed out to radius 1; (vertices (V, 3), faces (20 * 4**subdivisions, 3)), counter-clockwise seen from
+    outside.  Scaled per instance by r it draws a joint of radius r; vertices are shared, so it shades smooth.
+    """
+    g = (1.0 + math.sqrt(5.0)) / 2.0
+    corners = [(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g), (0, -1, -g), (0, 1, -g)]
+    corners += [(g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)]
+    vertices = [np.array(c, dtype=float) / math.hypot(1.0, g) for c in corners]
+    faces = list(_ICOSAHEDRON_FACES)
+    for _ in range(subdivisions):
+        faces = _split(vertices, faces)
+    return np.array(vertices), np.array(faces, dtype=np.uint32)
 
 
 def _ramp(value: float, lim: float) -> float:

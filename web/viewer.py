@@ -36,7 +36,7 @@ import zenoh
 
 from controlcore import wire
 from controlcore.kinematics import PAPER_GEOMETRY, Geometry
-from web.scene import GREY, cylinder_mesh, limb_colors, robot_drawing, segment_transforms
+from web.scene import GREY, cylinder_mesh, icosphere_mesh, limb_colors, robot_drawing, segment_transforms
 
 __all__ = ["DRAW_PERIOD_S", "WRENCH_MIN_N", "WRENCH_SCALE_M_PER_N", "Viewer", "panel_markdown", "serve"]
 
@@ -54,6 +54,7 @@ _PLATE_BASE = (110, 110, 120)
 _PLATE_MOBILE = (70, 130, 200)
 _GHOST = (70, 110, 255)
 _FORCE = (200, 60, 200)
+_JOINT = (60, 60, 60)
 
 
 def _pose_or_none(msg: dict, key: str) -> np.ndarray | None:
@@ -98,6 +99,22 @@ def panel_markdown(msg: dict | None, robot: str, rate_hz: float = 0.0, stale: bo
     return "\n".join(lines)
 
 
+def _add_joints(scene: viser.SceneApi, name: str, points: np.ndarray) -> None:
+    """Spheres at ``points`` (N, 3) as one batched mesh: one draw call for all of them, where a software
+    renderer spent about a quarter of a frame on seven separate spheres."""
+    vertices, faces = icosphere_mesh()
+    scene.add_batched_meshes_simple(
+        name,
+        vertices,
+        faces,
+        batched_wxyzs=np.tile((1.0, 0.0, 0.0, 0.0), (len(points), 1)),
+        batched_positions=points,
+        batched_scales=np.full(len(points), JOINT_RADIUS_M),
+        batched_colors=_JOINT,
+        lod="off",
+    )
+
+
 class _RobotNodes:
     """One drawing of the robot (the measured one or the ghost): the four limbs as one batched mesh of
     cylinders (one scene node, so a pose costs a handful of property writes) and the platform frame."""
@@ -119,7 +136,6 @@ class _RobotNodes:
             batched_colors=np.array([_GHOST if ghost else GREY] * 4),
             lod="off",
             opacity=opacity,
-            cast_shadow=not ghost,
         )
         self.platform = scene.add_frame(f"{root}/platform", show_axes=not ghost, axes_length=0.1, axes_radius=0.005)
         scene.add_mesh_simple(
@@ -127,13 +143,11 @@ class _RobotNodes:
             vertices=local,
             faces=np.array([[0, 1, 2]]),
             color=_GHOST if ghost else _PLATE_MOBILE,
-            opacity=opacity if ghost else 0.85,
+            opacity=opacity,  # the measured plate opaque: a transparent mesh is sorted and blended each frame
             side="double",
-            cast_shadow=not ghost,
         )
         if not ghost:
-            for i, p in enumerate(local):
-                scene.add_icosphere(f"{root}/platform/joint_{i + 1}", JOINT_RADIUS_M, (60, 60, 60), position=p)
+            _add_joints(scene, f"{root}/platform/joints", local)
 
     def place(self, y: np.ndarray, geom: Geometry) -> None:
         drawing = robot_drawing(y, geom)
@@ -196,18 +210,21 @@ class Viewer:
         scene, geom = self.server.scene, self.geom
         base = geom.base_points
         # viser's default image-based lighting prefilters an HDR map in the browser: tens of seconds on a
-        # software renderer (a clinic PC without a GPU, a VM), so plain lights instead
+        # software renderer (a clinic PC without a GPU, a VM), so plain lights instead. Its default lights go
+        # too: their key light casts shadows through three cascades, three extra passes a frame that made a
+        # software-rendered frame about 3 times dearer. No light here casts shadows, so nothing does.
         scene.configure_environment_map(None)
+        scene.configure_default_lights(enabled=False)
         scene.add_light_hemisphere("/lights/sky", sky_color=(255, 255, 255), ground_color=(90, 90, 100))
         scene.add_light_directional("/lights/key", intensity=2.0, position=(-1.0, -2.0, 3.0))
         scene.add_grid("/floor", width=1.4, height=1.4, cell_size=0.1, section_size=0.5, position=(0.0, 0.0, -0.004))
         scene.add_mesh_simple(
             "/base/plate", vertices=base[:3], faces=np.array([[0, 1, 2]]), color=_PLATE_BASE, side="double"
         )
+        _add_joints(scene, "/base/joints", base)
         for i, p in enumerate(base):
-            joint = scene.add_icosphere(f"/base/joint_{i + 1}", JOINT_RADIUS_M, (60, 60, 60), position=p)
             # limb numbers at the fixed joints: they never move, and the panel names the pair by them
-            scene.add_label(f"{joint.name}/number", str(i + 1), anchor="bottom-left", position=(0.02, 0.0, 0.02))
+            scene.add_label(f"/base/number_{i + 1}", str(i + 1), anchor="bottom-left", position=p + (0.02, 0.0, 0.02))
         self.ghost = _RobotNodes(scene, "/ghost", geom, GHOST_OPACITY)
         self.ghost.root.visible = False
         self.measured = _RobotNodes(scene, "/robot", geom, None)

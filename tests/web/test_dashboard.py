@@ -29,6 +29,12 @@ ARTIFACTS = Path(__file__).resolve().parents[1] / "artifacts"
 ROBOT = "dashbot"
 USER, PASSWORD = "thera", "thera-password"
 START_TIMEOUT_S = 60.0
+# frames a page paints per second over 2 s (bench/bench_viewer_memory.py measures the standalone view so)
+PAINT_RATE_JS = """() => new Promise((done) => {
+  let n = 0; const t0 = performance.now();
+  const frame = (t) => { n += 1; if (t - t0 < 2000) requestAnimationFrame(frame); else done(n / ((t - t0) / 1000)); };
+  requestAnimationFrame(frame);
+})"""
 T1_TABLE = "ref_cart_TRR15_CF1_VS1.txt"
 
 
@@ -348,25 +354,33 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
     view = tab.frame_locator("#viewer-frame")
     expect(view.locator("canvas").first).to_be_attached(timeout=60_000)
     expect(view.get_by_text(re.compile(r"\(limbs \d–\d\)")).first).to_be_visible(timeout=60_000)
+    # the page asks for a process of its own (Origin-Agent-Cluster): the view is an out-of-process frame
+    targets = page.context.browser.new_browser_cdp_session().send("Target.getTargets")["targetInfos"]
+    assert any(t["type"] == "iframe" and t["url"].startswith(stack.viewer_url) for t in targets), targets
+    embed = frame.element_handle().content_frame()
     rates = {}
     for shown in (True, False):
         if not shown:
             tab.click("#viewer-toggle")
             expect(frame).to_be_hidden()
             expect(tab.locator("#viewer-toggle")).to_have_text("Show 3D view")
-        time.sleep(2.5)  # two windows of the rate meter
+            time.sleep(2.5)  # two windows of the rate meter
+        else:
+            embed.evaluate(PAINT_RATE_JS)  # warm-up: the software renderer's first frames compile its shaders
+            view_fps = embed.evaluate(PAINT_RATE_JS)
+            time.sleep(0.5)
         rate = tab.locator("#live-rate")
         rates[shown] = float(rate.get_attribute("data-fps") or 0), float(rate.get_attribute("data-mps") or 0)
         if shown:
+            # no GPU here: viser's "software WebGL" notice would cover the robot on the screenshot
+            embed.add_style_tag(content=".mantine-Notifications-root { display: none; }")
             page.shot("live")
-    print(f"live page: plots {rates[True][0]} fps, stream {rates[True][1]} msg/s with the 3D view shown")
+    print(f"live page: plots {rates[True][0]} fps, stream {rates[True][1]} msg/s, view {view_fps:.1f} frames/s shown")
     print(f"live page: plots {rates[False][0]} fps, stream {rates[False][1]} msg/s with it hidden")
-    # the page's own goal holds with the view hidden; shown, both share the tab's renderer, which draws the
-    # view in software here (headless, --disable-gpu): slower, but the plots must keep moving
-    fps, mps = rates[False]
-    assert fps >= 10 and mps >= 10, rates
-    fps, mps = rates[True]
-    assert fps >= 5 and mps >= 10, rates
+    # the plots' goal holds with the view shown too: it draws in software here (headless, --disable-gpu) but in
+    # a process of its own, at half resolution
+    for shown, (fps, mps) in rates.items():
+        assert fps >= 10 and mps >= 10, (shown, rates)
     tab.click("#viewer-toggle")
     expect(frame).to_be_visible()
 

@@ -138,6 +138,18 @@ def test_cylinder_mesh_is_closed_and_faces_outwards():
     assert np.abs(v[:, :2]).max() == pytest.approx(1.0) and np.abs(v[:, 2]).max() == 0.5
 
 
+@pytest.mark.parametrize("subdivisions", [0, 1, 2])
+def test_icosphere_mesh_is_a_closed_unit_sphere_facing_outwards(subdivisions):
+    v, f = scene.icosphere_mesh(subdivisions)
+    assert f.shape == (20 * 4**subdivisions, 3) and len(v) == 10 * 4**subdivisions + 2  # Euler: V - E + F = 2
+    edges = np.sort(np.concatenate((f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]])), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert np.all(counts == 2)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    assert np.all(np.einsum("ij,ij->i", np.cross(b - a, c - a), (a + b + c) / 3) > 0)
+    assert_allclose(np.linalg.norm(v, axis=1), 1.0, atol=1e-12)
+
+
 # ------------------------------------------------------------------------------- limb colours
 
 

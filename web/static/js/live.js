@@ -16,6 +16,36 @@ const SILENT_S = 2;
 const NOT_OURS_ENDS = 10;
 const OUTCOME_POLLS = 15;
 const VIEWER_HIDDEN_KEY = "genu.viewer.hidden";
+// viser's URL parameters for the embed. Its box (about 400x300) is below viser's mobile breakpoint, where the
+// panel is a sheet over the bottom right of the scene. This camera, the server's side view from 1.3 times as far
+// and aimed 1 m to the right of and 0.3 m below the robot's centre, puts the robot in the free part on the left.
+const EMBED_CAMERA = {
+  initialCameraPosition: "-0.65,-2.47,1.52",
+  initialCameraLookAt: "0.94,-0.37,0.09",
+  initialCameraUp: "0,0,1",
+};
+// On a software WebGL renderer a frame's cost grows with its pixels: at half resolution (a quarter of the
+// pixels) the embed painted ~35 frames/s alone instead of ~22 at the 3/4 where viser's adaptive resolution stops.
+const SOFTWARE_DPR = "0.5";
+let software = null; // probed once per page load
+
+/** Whether this browser's WebGL draws on the CPU (the renderer names viser's own notice looks for). */
+function softwareWebGL() {
+  if (software !== null) return software;
+  const gl = document.createElement("canvas").getContext("webgl");
+  const info = gl?.getExtension("WEBGL_debug_renderer_info");
+  const renderer = gl ? String(gl.getParameter(info ? info.UNMASKED_RENDERER_WEBGL : gl.RENDERER)) : "";
+  gl?.getExtension("WEBGL_lose_context")?.loseContext();
+  software = /swiftshader|llvmpipe|softpipe|software/i.test(renderer);
+  return software;
+}
+
+function embedUrl(url) {
+  const u = new URL(url);
+  for (const [k, v] of Object.entries(EMBED_CAMERA)) u.searchParams.set(k, v);
+  if (softwareWebGL()) u.searchParams.set("fixedDpr", SOFTWARE_DPR);
+  return u.href;
+}
 
 /** Columns of the last WINDOW_S seconds in typed arrays, appended at the end and trimmed at the front. */
 class Recent {
@@ -99,9 +129,10 @@ function viewerBox(url) {
     return h("div.viewer", null, frame, note);
   }
   const toggle = h("button#viewer-toggle.small", { type: "button", "aria-controls": "viewer-frame" });
+  const src = embedUrl(url);
   const show = (visible) => {
     frame.hidden = !visible;
-    frame.src = visible ? url : "about:blank";
+    frame.src = visible ? src : "about:blank";
     toggle.textContent = visible ? "Hide 3D view" : "Show 3D view";
     localStorage.setItem(VIEWER_HIDDEN_KEY, visible ? "" : "1");
   };
