@@ -6,6 +6,7 @@ Contract for every subcommand: on bad input, exit code 2 and one sentence on std
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import sys
@@ -363,8 +364,24 @@ def cmd_api(args: argparse.Namespace) -> int:
     from backend.main import create_app
 
     print(f"genu api: http://{args.host}:{args.port} on {_redacted(settings.database_url)}", flush=True)
-    # open live streams (the dashboard's SSE) would hold a shutdown forever: give them 3 s
-    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level="info", timeout_graceful_shutdown=3)
+    app = create_app(settings)
+    # What is loaded by now (the modules, the app, its schemas: some 130,000 objects) lives as long as the
+    # process: freezing it keeps it out of every later full collection, each of which otherwise scanned it
+    # all, stalling every request in flight (110-300 ms on the 2-core VM, 10-20 ms once frozen).
+    gc.collect()
+    gc.freeze()
+    # open live streams (the dashboard's SSE) would hold a shutdown forever: give them 3 s. uvloop and
+    # httptools (uvicorn's C event loop and HTTP parser) took a quarter off the server's CPU time for a
+    # request that needs no database (GET /auth/me: 0.97 -> 0.72 ms), against asyncio's loop and h11.
+    uvicorn.run(
+        app,
+        host=args.host,
+        port=args.port,
+        loop="uvloop",
+        http="httptools",
+        log_level="info",
+        timeout_graceful_shutdown=3,
+    )
     return 0
 
 

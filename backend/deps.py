@@ -8,7 +8,8 @@ Every hop to the thread pool costs CPU (waking a worker thread, then the event l
 that do no I/O are ``async`` and run on the event loop: making the session, the settings, the bearer
 token, a token found in the token cache (``backend.token_cache``, ``app.state.token_cache``) and the role
 check. Database calls never run there: a token lookup runs in the thread pool, and so does closing a
-session that still holds a connection.
+session that still holds a connection. The ``async`` reads take no session dependency: ``in_thread``
+gives them a connection in the thread pool.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Annotated, TypeVar
 import anyio
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import OAuth2PasswordBearer
+from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend import security
@@ -37,7 +39,7 @@ async def get_session(request: Request) -> AsyncIterator[Session]:
 
     Making a session does no I/O (it connects at its first query), so it is made on the event loop. At the
     end a session still in a transaction is closed in a worker thread (a rollback is a database call);
-    one without (committed, or closed by ``in_thread``) holds no connection and is closed here."""
+    one without (committed) holds no connection and is closed here."""
     session = request.app.state.sessionmaker()
     try:
         yield session
@@ -50,19 +52,20 @@ async def get_session(request: Request) -> AsyncIterator[Session]:
             session.close()
 
 
-async def in_thread(session: Session, fn: Callable[..., T], *args: object) -> T:
-    """``fn(session, *args)`` in the thread pool, then the session's transaction ended there too (closed:
-    ``fn`` should return what it built from the rows, not ORM instances to be read later). For ``async``
-    endpoints: one hop to the thread pool for the whole request, where a plain ``def`` endpoint takes
-    three (the endpoint, the validation of its return value, the session's close)."""
+async def in_thread(request: Request, fn: Callable[..., T], *args: object) -> T:
+    """``fn(conn, *args)`` in the thread pool, on a pooled ``Connection`` of its own, returned to the pool
+    there. For the ``async`` reads, which take no ``SessionDep``: one hop to the thread pool for the whole
+    request, where a plain ``def`` endpoint takes three (the endpoint, the validation of its return value,
+    the session's close); no generator dependency to enter and leave (FastAPI's exit stack for it); and
+    SQLAlchemy Core with no ORM session (whose begin and close cost as much as a short query). At most
+    ``backend.main.READ_THREADS`` such reads run at once (``app.state.read_limiter``)."""
+    engine: Engine = request.app.state.engine
 
     def run() -> T:
-        try:
-            return fn(session, *args)
-        finally:
-            session.close()
+        with engine.connect() as conn:
+            return fn(conn, *args)
 
-    return await anyio.to_thread.run_sync(run)
+    return await anyio.to_thread.run_sync(run, limiter=request.app.state.read_limiter)
 
 
 async def get_settings(request: Request) -> Settings:

@@ -9,12 +9,13 @@ import anyio
 from fastapi import FastAPI
 
 from backend import errors
-from backend.api.main import api_router
+from backend.api.main import api_routers
 from backend.api.routes import health
 from backend.config import Settings
 from backend.core_link import CoreLink
 from backend.ingest import Ingestor
 from backend.migrate import upgrade_to_head
+from backend.profile_cache import ProfileCache
 from backend.rehearsal import Rehearsals
 from backend.token_cache import TokenCache
 from db.engine import make_engine, make_sessionmaker
@@ -26,9 +27,16 @@ API_THREADS = 20
 anyio's default is 40. Under the GIL more threads add switching, not throughput; and the connection pool
 holds as many connections (``pool_size``), so no thread waits for one, and none is opened and closed per
 request under load (SQLAlchemy's default pool, 5 + 10 overflow, did both with 40 threads)."""
+READ_THREADS = 4
+"""Worker threads the ``async`` reads (``deps.in_thread``) hold at most, on a limiter of their own beside
+``API_THREADS``'s. Under the GIL, threads
+that all want it spend more CPU handing it over than running: with 50 clients saturating the API on
+SQLite, 20 threads in reads cost 8.5 ms of CPU per request against 4.2 ms for 4 (and 3.7 for 2), and
+served half the requests. The other blocking work (writes, exports, commands to a core) keeps all of
+``API_THREADS``, so slow exports or an unanswered core never hold up the reads, nor do they an e-stop."""
 DB_POOL_OVERFLOW = 10
-"""Connections beyond ``API_THREADS``, for what runs outside the thread pool (the ingestor, a session
-closed after its request): at most 30 connections to PostgreSQL."""
+"""Connections beyond ``API_THREADS``, for the reads (``READ_THREADS``) and what runs outside the thread
+pool (the ingestor, a session closed after its request): at most 30 connections to PostgreSQL."""
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -40,6 +48,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         await anyio.to_thread.run_sync(upgrade_to_head, settings.database_url)
         anyio.to_thread.current_default_thread_limiter().total_tokens = API_THREADS
+        app.state.read_limiter = anyio.CapacityLimiter(READ_THREADS)
         engine = make_engine(settings.database_url, pool_size=API_THREADS, max_overflow=DB_POOL_OVERFLOW)
         app.state.engine = engine
         app.state.sessionmaker = make_sessionmaker(engine)
@@ -59,8 +68,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="genu clinic service", version="0.1.0", lifespan=lifespan)
     app.state.settings = settings
     app.state.token_cache = TokenCache()
+    app.state.profile_cache = ProfileCache()
     errors.install(app)
     app.include_router(health.router)
-    app.include_router(api_router, prefix=API_PREFIX)
+    for router in api_routers:
+        app.include_router(router, prefix=API_PREFIX)
     dashboard.mount(app)
     return app

@@ -64,9 +64,14 @@ def running_api(database_url: str, data_dir: str | None = None) -> Iterator[tupl
         server.wait(timeout=15)
 
 
-def login(base: str, timeout_s: float = 30.0) -> httpx.Client:
-    """An API client for ``base`` logged in as the therapist ``bench``."""
+def token(base: str) -> str:
+    """A fresh bearer token of the therapist ``bench`` on ``base``."""
     r = httpx.post(f"{base}/api/v1/auth/login", data={"username": "bench", "password": PASSWORD}, timeout=30.0)
     r.raise_for_status()
-    headers = {"Authorization": f"Bearer {r.json()['access_token']}"}
+    return r.json()["access_token"]
+
+
+def login(base: str, timeout_s: float = 30.0) -> httpx.Client:
+    """An API client for ``base`` logged in as the therapist ``bench``."""
+    headers = {"Authorization": f"Bearer {token(base)}"}
     return httpx.Client(base_url=f"{base}/api/v1", headers=headers, timeout=timeout_s)

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from sqlalchemy import Select, func, select
+from sqlalchemy import Connection, Select, func, select
 from sqlalchemy.orm import Session
 
 
-def total(session: Session, q: Select, skip: int, limit: int, page_rows: int) -> int:
+def total(session: Session | Connection, q: Select, skip: int, limit: int, page_rows: int) -> int:
     """How many rows ``q`` matches in all, given its page at ``skip`` of ``page_rows`` rows (at most
     ``limit``). A page shorter than ``limit`` that is not past the end is the last one, so the total is
     ``skip + page_rows`` and no COUNT query is needed (most lists fit in one page); otherwise the database

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import func, or_, select
+from sqlalchemy import Connection, func, or_, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -15,6 +15,7 @@ from db.models import Patient, User
 
 FIELDS = ("code", "name", "date_of_birth", "side", "notes", "archived_at")
 DUPLICATE_CODE = ("code", "already used by another patient")
+_T = Patient.__table__
 
 
 def get_patient(session: Session, patient_id: int) -> Patient:
@@ -24,26 +25,31 @@ def get_patient(session: Session, patient_id: int) -> Patient:
     return patient
 
 
+def describe_patient(conn: Connection, patient_id: int, fields: tuple[str, ...]) -> dict[str, Any]:
+    """The patient's columns ``fields``, read without the ORM (cheaper: see ``list_patients``)."""
+    row = conn.execute(select(*(_T.c[f] for f in fields)).where(_T.c.id == patient_id)).first()
+    if row is None:
+        raise NotFound("patient", patient_id)
+    return dict(zip(fields, row, strict=True))
+
+
 def list_patients(
-    session: Session, search: str | None, archived: bool, skip: int, limit: int, fields: tuple[str, ...] | None = None
-) -> tuple[list[Any], int]:
+    conn: Connection, search: str | None, archived: bool, skip: int, limit: int, fields: tuple[str, ...]
+) -> tuple[list[dict[str, Any]], int]:
     """Ordered by code. ``search`` matches code or name, case-insensitively, anywhere; archived patients
-    are included only when ``archived`` is true. The page is of ``Patient`` instances, or with ``fields`` of
-    dicts of those columns alone (no ORM instances: cheaper)."""
-    q = select(Patient)
+    are included only when ``archived`` is true. The page is of dicts of the columns ``fields``, read with
+    SQLAlchemy Core on the table: no ORM instances, nor the ORM's handling of the statement and its
+    session (together about half of a read's database time)."""
+    q = select(_T.c.id)
     if not archived:
-        q = q.where(Patient.archived_at.is_(None))
+        q = q.where(_T.c.archived_at.is_(None))
     if search:
         pattern = "%" + search.lower().replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
-        code, name = func.lower(Patient.code), func.lower(Patient.name)
+        code, name = func.lower(_T.c.code), func.lower(_T.c.name)
         q = q.where(or_(code.like(pattern, escape="\\"), name.like(pattern, escape="\\")))
-    page = q.order_by(Patient.code).offset(skip).limit(limit)
-    if fields is not None:
-        cols = page.with_only_columns(*(getattr(Patient, f) for f in fields))
-        rows: list[Any] = [dict(zip(fields, row, strict=True)) for row in session.execute(cols)]
-    else:
-        rows = list(session.scalars(page).all())
-    return rows, pages.total(session, q, skip, limit, len(rows))
+    page = q.with_only_columns(*(_T.c[f] for f in fields)).order_by(_T.c.code).offset(skip).limit(limit)
+    rows = [dict(zip(fields, row, strict=True)) for row in conn.execute(page)]
+    return rows, pages.total(conn, q, skip, limit, len(rows))
 
 
 def _code_taken(session: Session, code: str, other_than: int | None = None) -> bool:

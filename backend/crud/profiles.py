@@ -8,9 +8,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import Connection, Row, func, select
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session, defer
+from sqlalchemy.orm import Session
 
 from backend import feasibility as feas
 from backend.crud import audit, pages
@@ -21,8 +21,8 @@ VERSION_RETRIES = 3
 # A profile's description leaves its tables in the database: rows x 4 float64 each (150 KB for the lab's T1),
 # which neither the list nor the description shows, and which PostgreSQL sends as hex text: loading them
 # made GET /profiles of 20 T1 profiles about 20 ms of server time on PostgreSQL, against 3 ms without.
-_NO_TABLES = (defer(Profile.position), defer(Profile.force))
-_HAS_FORCE = Profile.force.is_not(None).label("has_force")
+_T = Profile.__table__
+_DESCRIPTION = (*(c for c in _T.c if c.name not in ("position", "force")), _T.c.force.is_not(None).label("has_force"))
 
 
 def get_profile(session: Session, profile_id: int) -> Profile:
@@ -32,26 +32,32 @@ def get_profile(session: Session, profile_id: int) -> Profile:
     return profile
 
 
-def describe_profile(session: Session, profile_id: int) -> tuple[Profile, bool]:
-    """The profile without its tables, and whether it has a force table."""
-    row = session.execute(select(Profile, _HAS_FORCE).options(*_NO_TABLES).where(Profile.id == profile_id)).first()
-    if row is None:
+def describe_profiles(conn: Connection, profile_ids: list[int]) -> list[Row]:
+    """The profiles of ``profile_ids`` that exist (in no set order), without their tables, each with
+    ``has_force``: whether it has a force table (read without the ORM: see ``patients.list_patients``)."""
+    return list(conn.execute(select(*_DESCRIPTION).where(_T.c.id.in_(profile_ids))))
+
+
+def describe_profile(conn: Connection, profile_id: int) -> Row:
+    """The profile without its tables, with ``has_force``."""
+    found = describe_profiles(conn, [profile_id])
+    if not found:
         raise NotFound("profile", profile_id)
-    return row[0], row[1]
+    return found[0]
 
 
 def list_profiles(
-    session: Session, name: str | None, patient_id: int | None, skip: int, limit: int
-) -> tuple[list[tuple[Profile, bool]], int]:
-    """Ordered by name, then version: each profile without its tables, and whether it has a force table."""
-    q = select(Profile)
+    conn: Connection, name: str | None, patient_id: int | None, skip: int, limit: int
+) -> tuple[list[int], int]:
+    """The ids of a page of profiles ordered by name, then version, and how many match in all (a profile
+    never changes: the caller describes each one once, ``backend.profile_cache``)."""
+    q = select(_T.c.id)
     if name is not None:
-        q = q.where(Profile.name == name)
+        q = q.where(_T.c.name == name)
     if patient_id is not None:
-        q = q.where(Profile.patient_id == patient_id)
-    page = q.add_columns(_HAS_FORCE).options(*_NO_TABLES).order_by(Profile.name, Profile.version)
-    rows = [(p, has_force) for p, has_force in session.execute(page.offset(skip).limit(limit))]
-    return rows, pages.total(session, q, skip, limit, len(rows))
+        q = q.where(_T.c.patient_id == patient_id)
+    ids = list(conn.scalars(q.order_by(_T.c.name, _T.c.version).offset(skip).limit(limit)))
+    return ids, pages.total(conn, q, skip, limit, len(ids))
 
 
 def snapshot(p: Profile) -> dict[str, Any]:
@@ -66,7 +72,7 @@ def snapshot(p: Profile) -> dict[str, Any]:
     }
 
 
-def duration_s(p: Profile) -> float:
+def duration_s(p: Profile | Row) -> float:
     """(rows - 1) * dt_s: the first row at t = 0, the last at t = (N - 1) dt."""
     return (p.rows - 1) * p.dt_s
 

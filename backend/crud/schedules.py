@@ -8,7 +8,7 @@ from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select, text
+from sqlalchemy import Connection, select, text
 from sqlalchemy.orm import Session
 
 from backend.crud import audit, pages
@@ -19,6 +19,7 @@ from db.models import Session as RunSession
 
 SETUP_MARGIN = timedelta(minutes=5)
 FIELDS = ("patient_id", "profile_id", "robot", "start", "end", "duration_s", "params", "status", "cancelled_at")
+_T = Schedule.__table__
 
 
 def run_rows(rows: int, speed_scale: float) -> int:
@@ -42,8 +43,16 @@ def get_schedule(session: Session, schedule_id: int) -> Schedule:
     return s
 
 
+def describe_schedule(conn: Connection, schedule_id: int, fields: tuple[str, ...]) -> dict[str, Any]:
+    """The schedule's columns ``fields``, read without the ORM (cheaper: see ``patients.list_patients``)."""
+    row = conn.execute(select(*(_T.c[f] for f in fields)).where(_T.c.id == schedule_id)).first()
+    if row is None:
+        raise NotFound("schedule", schedule_id)
+    return dict(zip(fields, row, strict=True))
+
+
 def list_schedules(
-    session: Session,
+    conn: Connection,
     patient_id: int | None,
     robot: str | None,
     start_from: datetime | None,
@@ -51,28 +60,24 @@ def list_schedules(
     cancelled: bool,
     skip: int,
     limit: int,
-    fields: tuple[str, ...] | None = None,
-) -> tuple[list[Any], int]:
-    """Ordered by start; ``from``/``to`` keep the schedules overlapping [from, to). The page is of
-    ``Schedule`` instances, or with ``fields`` of dicts of those columns alone (no ORM instances: cheaper)."""
-    q = select(Schedule)
+    fields: tuple[str, ...],
+) -> tuple[list[dict[str, Any]], int]:
+    """Ordered by start; ``from``/``to`` keep the schedules overlapping [from, to). The page is of dicts of
+    the columns ``fields``, read without the ORM (cheaper: see ``patients.list_patients``)."""
+    q = select(_T.c.id)
     if patient_id is not None:
-        q = q.where(Schedule.patient_id == patient_id)
+        q = q.where(_T.c.patient_id == patient_id)
     if robot is not None:
-        q = q.where(Schedule.robot == robot)
+        q = q.where(_T.c.robot == robot)
     if start_from is not None:
-        q = q.where(Schedule.end > start_from)
+        q = q.where(_T.c.end > start_from)
     if start_to is not None:
-        q = q.where(Schedule.start < start_to)
+        q = q.where(_T.c.start < start_to)
     if not cancelled:
-        q = q.where(Schedule.status == "scheduled")
-    page = q.order_by(Schedule.start, Schedule.id).offset(skip).limit(limit)
-    if fields is not None:
-        cols = page.with_only_columns(*(getattr(Schedule, f) for f in fields))
-        rows: list[Any] = [dict(zip(fields, row, strict=True)) for row in session.execute(cols)]
-    else:
-        rows = list(session.scalars(page).all())
-    return rows, pages.total(session, q, skip, limit, len(rows))
+        q = q.where(_T.c.status == "scheduled")
+    page = q.with_only_columns(*(_T.c[f] for f in fields)).order_by(_T.c.start, _T.c.id).offset(skip).limit(limit)
+    rows = [dict(zip(fields, row, strict=True)) for row in conn.execute(page)]
+    return rows, pages.total(conn, q, skip, limit, len(rows))
 
 
 def _profile_for(session: Session, patient_id: int, profile_id: int) -> Profile:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from sqlalchemy import select, update
+from sqlalchemy import Connection, select, update
 from sqlalchemy.orm import Session as DbSession
 
 from backend.core_link import CoreLink
@@ -19,6 +19,7 @@ from db.models import Profile, Session, SessionTick, User
 
 FIELDS = ("schedule_id", "robot", "session_key", "state", "outcome")
 FORWARDED = ("pause", "resume", "stop", "estop")
+_T = Session.__table__
 
 
 class CoreRefused(Exception):
@@ -36,21 +37,25 @@ def get_session(db: DbSession, session_id: int) -> Session:
     return s
 
 
+def describe_session(conn: Connection, session_id: int, fields: tuple[str, ...]) -> dict[str, Any]:
+    """The session's columns ``fields``, read without the ORM (cheaper: see ``patients.list_patients``)."""
+    row = conn.execute(select(*(_T.c[f] for f in fields)).where(_T.c.id == session_id)).first()
+    if row is None:
+        raise NotFound("session", session_id)
+    return dict(zip(fields, row, strict=True))
+
+
 def list_sessions(
-    db: DbSession, schedule_id: int | None, skip: int, limit: int, fields: tuple[str, ...] | None = None
-) -> tuple[list[Any], int]:
-    """Ordered by id. The page is of ``Session`` instances, or with ``fields`` of dicts of those columns
-    alone (no ORM instances: cheaper)."""
-    q = select(Session)
+    conn: Connection, schedule_id: int | None, skip: int, limit: int, fields: tuple[str, ...]
+) -> tuple[list[dict[str, Any]], int]:
+    """Ordered by id. The page is of dicts of the columns ``fields``, read without the ORM (cheaper: see
+    ``patients.list_patients``)."""
+    q = select(_T.c.id)
     if schedule_id is not None:
-        q = q.where(Session.schedule_id == schedule_id)
-    page = q.order_by(Session.id).offset(skip).limit(limit)
-    if fields is not None:
-        cols = page.with_only_columns(*(getattr(Session, f) for f in fields))
-        rows: list[Any] = [dict(zip(fields, row, strict=True)) for row in db.execute(cols)]
-    else:
-        rows = list(db.scalars(page).all())
-    return rows, pages.total(db, q, skip, limit, len(rows))
+        q = q.where(_T.c.schedule_id == schedule_id)
+    page = q.with_only_columns(*(_T.c[f] for f in fields)).order_by(_T.c.id).offset(skip).limit(limit)
+    rows = [dict(zip(fields, row, strict=True)) for row in conn.execute(page)]
+    return rows, pages.total(conn, q, skip, limit, len(rows))
 
 
 def load_request(profile: Profile, params: dict[str, Any], key: str) -> dict[str, Any]:

@@ -104,6 +104,19 @@ def test_profiles_are_immutable(therapist, admin):
         assert therapist.request(method, f"/profiles/{pid}", json={"rows": 1}).status_code == 405
 
 
+def test_a_description_read_again_or_listed_is_the_upload_s_and_new_versions_are_listed(therapist, viewer):
+    # descriptions are cached once read (backend.profile_cache): what is served again must be what was stored
+    name = unique("cache-")
+    first = upload(therapist, POSE * 2, name=name).json()
+    for _ in range(2):
+        assert viewer.get(f"/profiles/{first['id']}").json() == first
+        assert viewer.get("/profiles", params={"name": name}).json() == {"data": [first], "count": 1}
+    second = upload(therapist, POSE * 3, name=name).json()
+    assert viewer.get("/profiles", params={"name": name}).json() == {"data": [first, second], "count": 2}
+    assert viewer.get(f"/profiles/{second['id']}").json() == second
+    assert viewer.get(f"/profiles/{second['id'] + 1000}").status_code == 404
+
+
 def _bad_inputs(lab_dir) -> list[tuple[dict, int, str, str]]:
     """(upload kwargs, status, field, start of the message)."""
     t2 = (lab_dir / T2).read_text()

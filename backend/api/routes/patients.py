@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Request, status
 from pydantic import TypeAdapter
-from sqlalchemy.orm import Session
+from sqlalchemy import Connection
 
 from backend import records
 from backend.crud import patients as crud
@@ -29,26 +29,26 @@ _FIELDS = tuple(PatientPublic.model_fields)
 _PAGE = TypeAdapter(list[PatientPublic])
 
 
-def _page(session: Session, q: str | None, archived: bool, skip: int, limit: int) -> PatientsPublic:
-    rows, count = crud.list_patients(session, q, archived, skip, limit, fields=_FIELDS)  # columns, not instances
+def _page(conn: Connection, q: str | None, archived: bool, skip: int, limit: int) -> PatientsPublic:
+    rows, count = crud.list_patients(conn, q, archived, skip, limit, _FIELDS)
     return PatientsPublic(data=_PAGE.validate_python(rows), count=count)
 
 
-def _one(session: Session, patient_id: int) -> PatientPublic:
-    return PatientPublic.model_validate(crud.get_patient(session, patient_id))
+def _one(conn: Connection, patient_id: int) -> PatientPublic:
+    return PatientPublic.model_validate(crud.describe_patient(conn, patient_id, _FIELDS))
 
 
 # The two reads are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
 @router.get("")
 async def list_patients(
-    session: SessionDep,
+    request: Request,
     _: ReaderUser,
     q: Annotated[str | None, Query(max_length=128, description="part of the code or name")] = None,
     archived: Annotated[bool, Query(description="include archived patients")] = False,
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> PatientsPublic:
-    return await in_thread(session, _page, q, archived, skip, limit)
+    return await in_thread(request, _page, q, archived, skip, limit)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -58,8 +58,8 @@ def create_patient(session: SessionDep, user: TherapistUser, body: PatientCreate
 
 
 @router.get("/{patient_id}")
-async def get_patient(session: SessionDep, _: ReaderUser, patient_id: Id) -> PatientPublic:
-    return await in_thread(session, _one, patient_id)
+async def get_patient(request: Request, _: ReaderUser, patient_id: Id) -> PatientPublic:
+    return await in_thread(request, _one, patient_id)
 
 
 @router.patch("/{patient_id}")

@@ -6,12 +6,13 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import anyio
-from fastapi import APIRouter, File, Form, Query, UploadFile, status
-from sqlalchemy.orm import Session
+from fastapi import APIRouter, File, Form, Query, Request, UploadFile, status
+from sqlalchemy import Connection, Row
 
 from backend.crud import profiles as crud
 from backend.crud.errors import TooLarge
 from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
+from backend.profile_cache import ProfileCache
 from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.profiles import ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS
@@ -30,7 +31,8 @@ async def _read(field: str, upload: UploadFile) -> bytes:
     return raw
 
 
-def public(p: Profile, has_force: bool) -> ProfilePublic:
+def public(p: Profile | Row, has_force: bool) -> ProfilePublic:
+    """From the ORM instance just stored, or a row of ``crud.describe_profiles``."""
     return ProfilePublic(
         id=p.id,
         name=p.name,
@@ -46,26 +48,33 @@ def public(p: Profile, has_force: bool) -> ProfilePublic:
     )
 
 
-def _page(session: Session, name: str | None, patient_id: int | None, skip: int, limit: int) -> ProfilesPublic:
-    rows, count = crud.list_profiles(session, name, patient_id, skip, limit)
-    return ProfilesPublic(data=[public(p, has_force) for p, has_force in rows], count=count)
+def _page(
+    conn: Connection, cache: ProfileCache, name: str | None, patient_id: int | None, skip: int, limit: int
+) -> ProfilesPublic:
+    ids, count = crud.list_profiles(conn, name, patient_id, skip, limit)
+    if missing := [i for i in ids if cache.get(i) is None]:
+        for row in crud.describe_profiles(conn, missing):
+            cache.put(public(row, row.has_force))
+    return ProfilesPublic(data=[cache.get(i) for i in ids], count=count)
 
 
-def _one(session: Session, profile_id: int) -> ProfilePublic:
-    return public(*crud.describe_profile(session, profile_id))
+def _one(conn: Connection, profile_id: int) -> ProfilePublic:
+    row = crud.describe_profile(conn, profile_id)
+    return public(row, row.has_force)
 
 
-# The two descriptions are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
+# The two descriptions are ``async``: a list is one hop to the thread pool (``deps.in_thread``) for the
+# page's ids, a profile described before none (``backend.profile_cache``).
 @router.get("")
 async def list_profiles(
-    session: SessionDep,
+    request: Request,
     _: ReaderUser,
     name: Annotated[str | None, Query(max_length=128, description="exact name: all its versions")] = None,
     patient_id: Annotated[Id | None, Query()] = None,
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> ProfilesPublic:
-    return await in_thread(session, _page, name, patient_id, skip, limit)
+    return await in_thread(request, _page, request.app.state.profile_cache, name, patient_id, skip, limit)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -88,8 +97,13 @@ async def create_profile(
 
 
 @router.get("/{profile_id}")
-async def get_profile(session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePublic:
-    return await in_thread(session, _one, profile_id)
+async def get_profile(request: Request, _: ReaderUser, profile_id: Id) -> ProfilePublic:
+    cache: ProfileCache = request.app.state.profile_cache
+    described = cache.get(profile_id)
+    if described is None:
+        described = await in_thread(request, _one, profile_id)
+        cache.put(described)
+    return described
 
 
 @router.get("/{profile_id}/table")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, status
+from fastapi import APIRouter, Query, Request, status
 from pydantic import TypeAdapter
-from sqlalchemy.orm import Session
+from sqlalchemy import Connection
 
 from backend.crud import schedules as crud
 from backend.crud.errors import Invalid
@@ -21,19 +21,19 @@ _FIELDS = tuple(SchedulePublic.model_fields)
 _PAGE = TypeAdapter(list[SchedulePublic])
 
 
-def _page(session: Session, *filters: object) -> SchedulesPublic:
-    rows, count = crud.list_schedules(session, *filters, fields=_FIELDS)  # columns, not ORM instances
+def _page(conn: Connection, *filters: object) -> SchedulesPublic:
+    rows, count = crud.list_schedules(conn, *filters, fields=_FIELDS)
     return SchedulesPublic(data=_PAGE.validate_python(rows), count=count)
 
 
-def _one(session: Session, schedule_id: int) -> SchedulePublic:
-    return SchedulePublic.model_validate(crud.get_schedule(session, schedule_id))
+def _one(conn: Connection, schedule_id: int) -> SchedulePublic:
+    return SchedulePublic.model_validate(crud.describe_schedule(conn, schedule_id, _FIELDS))
 
 
 # The two reads are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
 @router.get("")
 async def list_schedules(
-    session: SessionDep,
+    request: Request,
     _: ReaderUser,
     patient_id: Annotated[Id | None, Query()] = None,
     robot: Annotated[str | None, Query(max_length=64)] = None,
@@ -45,7 +45,7 @@ async def list_schedules(
 ) -> SchedulesPublic:
     if start_from is not None and start_to is not None and start_to <= start_from:
         raise Invalid("to", "to: must be after from", source="query")
-    return await in_thread(session, _page, patient_id, robot, start_from, start_to, cancelled, skip, limit)
+    return await in_thread(request, _page, patient_id, robot, start_from, start_to, cancelled, skip, limit)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -56,8 +56,8 @@ def create_schedule(session: SessionDep, user: TherapistUser, body: ScheduleCrea
 
 
 @router.get("/{schedule_id}")
-async def get_schedule(session: SessionDep, _: ReaderUser, schedule_id: Id) -> SchedulePublic:
-    return await in_thread(session, _one, schedule_id)
+async def get_schedule(request: Request, _: ReaderUser, schedule_id: Id) -> SchedulePublic:
+    return await in_thread(request, _one, schedule_id)
 
 
 @router.patch("/{schedule_id}")

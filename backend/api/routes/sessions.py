@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 
 from fastapi import APIRouter, Query, Request, Response, status
 from pydantic import TypeAdapter
+from sqlalchemy import Connection
 from sqlalchemy.orm import Session as DbSession
 
 from backend import exports, records
@@ -40,30 +41,30 @@ _FIELDS = tuple(SessionPublic.model_fields)
 _PAGE = TypeAdapter(list[SessionPublic])
 
 
-def _page(db: DbSession, schedule_id: int | None, skip: int, limit: int) -> SessionsPublic:
-    rows, count = crud.list_sessions(db, schedule_id, skip, limit, fields=_FIELDS)  # columns, not instances
+def _page(conn: Connection, schedule_id: int | None, skip: int, limit: int) -> SessionsPublic:
+    rows, count = crud.list_sessions(conn, schedule_id, skip, limit, _FIELDS)
     return SessionsPublic(data=_PAGE.validate_python(rows), count=count)
 
 
-def _one(db: DbSession, session_id: int) -> SessionPublic:
-    return SessionPublic.model_validate(crud.get_session(db, session_id))
+def _one(conn: Connection, session_id: int) -> SessionPublic:
+    return SessionPublic.model_validate(crud.describe_session(conn, session_id, _FIELDS))
 
 
 # The two reads are ``async``, their database work one hop to the thread pool (``deps.in_thread``).
 @router.get("")
 async def list_sessions(
-    db: SessionDep,
+    request: Request,
     _: ReaderUser,
     schedule_id: Annotated[int | None, Query(ge=1, le=DB_INT_MAX)] = None,
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
 ) -> SessionsPublic:
-    return await in_thread(db, _page, schedule_id, skip, limit)
+    return await in_thread(request, _page, schedule_id, skip, limit)
 
 
 @router.get("/{session_id}")
-async def get_session(db: SessionDep, _: ReaderUser, session_id: Id) -> SessionPublic:
-    return await in_thread(db, _one, session_id)
+async def get_session(request: Request, _: ReaderUser, session_id: Id) -> SessionPublic:
+    return await in_thread(request, _one, session_id)
 
 
 @router.get("/{session_id}/ticks")
