@@ -185,14 +185,15 @@ def main() -> int:
         slope = growth_per_h(t, v)
         ok = math.isfinite(slope) and slope < bound
         failed += not ok
+        # too few samples after the warm-up to fit a line: no verdict, and not a pass
+        verdict = "PASS" if ok else "MISS" if math.isfinite(slope) else "n/a (too few samples: lower --sample-s)"
         unit = "MiB" if key.endswith("mib") else ""
         print(
-            f"  {key:17s} first {v[0]:10.1f} last {v[-1]:10.1f}  {slope:+10.2f} {unit}/h (bound {bound:g})"
-            f"  {'PASS' if ok else 'MISS'}"
+            f"  {key:17s} first {v[0]:10.1f} last {v[-1]:10.1f}  {slope:+10.2f} {unit}/h (bound {bound:g})  {verdict}"
         )
         record(
             "bench_viewer_memory", f"{key} growth per hour ({minutes:.0f} min run)", unit or "count", slope,
-            goal=f"< {bound:g} {unit}/h".replace("  ", " "), verdict="PASS" if ok else "MISS",
+            goal=f"< {bound:g} {unit}/h".replace("  ", " "), verdict=verdict,
             note=f"first {v[0]:.1f}, last {v[-1]:.1f}",
         )  # fmt: skip
     fps = np.array([r["browser_fps"] for r in rows[1:]])
