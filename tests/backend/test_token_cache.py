@@ -8,7 +8,6 @@ import time
 from datetime import timedelta
 
 import httpx
-import pytest
 from sqlalchemy import delete
 
 from backend import security
@@ -140,7 +139,7 @@ def test_a_cached_token_is_refused_once_it_expires(server, admin, server_db):
     """A token expiring while cached is refused from its expiry on, not when the entry lapses."""
     _, user_id = _account(admin, "viewer")
     token = security.new_token()
-    lifetime_s = 1.5
+    lifetime_s = 3.0  # [s] long enough to look it up on a loaded machine, short of the cache's TTL
     assert lifetime_s < TTL_S
     with server_db() as db:
         now = utcnow()
@@ -156,8 +155,7 @@ def test_a_cached_token_is_refused_once_it_expires(server, admin, server_db):
     created = time.monotonic()
     with httpx.Client(base_url=f"{server.url}/api/v1", headers={"Authorization": f"Bearer {token}"}) as c:
         _cached(c)
-        if time.monotonic() - created > lifetime_s:
-            pytest.skip("the machine is too slow to look the token up before it expires")
+        assert time.monotonic() - created < lifetime_s, "the token was looked up only after it had expired"
         time.sleep(max(0.0, lifetime_s + 0.2 - (time.monotonic() - created)))
         r = c.get("/auth/me")
         assert r.status_code == 401 and r.json()["detail"].startswith("token:")
