@@ -5,6 +5,7 @@ the simulated robot (queued, progress, result, bad input)."""
 from __future__ import annotations
 
 import json
+import statistics
 import time
 from collections.abc import Iterator
 
@@ -95,8 +96,13 @@ def test_the_latest_state_and_the_status_of_a_live_robot(stack):
     r = stack.therapist.get(f"/robots/{ROBOT}/state")
     assert r.status_code == 200, r.text
     assert r.json()["robot"] == ROBOT
-    st = stack.therapist.get(f"/robots/{ROBOT}/status").json()
-    assert st["ok"] is True and st["loop"]["period_ms"] == pytest.approx(10.0, abs=1.0)
+    periods = []
+    for _ in range(7):  # the last tick's period: one late tick makes the next one early (absolute deadlines)
+        st = stack.therapist.get(f"/robots/{ROBOT}/status").json()
+        assert st["ok"] is True
+        periods.append(st["loop"]["period_ms"])
+        time.sleep(0.03)
+    assert statistics.median(periods) == pytest.approx(10.0, abs=1.0), periods
 
 
 def test_during_a_session_the_stream_has_its_progress_and_time_left(stack):
