@@ -19,8 +19,11 @@ RUN pip install --require-hashes -r requirements.lock
 
 COPY . .
 # Editable, as in the README: backend/migrate.py finds migrations/ beside the backend package, which an install
-# into site-packages would leave behind.
-RUN pip install --no-deps -e . && genu --help > /dev/null
+# into site-packages would leave behind. The install compiles the kinematics kernels (controlcore/_kernels.c):
+# the compiler is installed and removed within this one layer.
+RUN apt-get update && apt-get install -y --no-install-recommends gcc libc6-dev \
+    && pip install --no-deps -e . && genu --help > /dev/null \
+    && apt-get purge -y --auto-remove gcc libc6-dev && rm -rf /var/lib/apt/lists/*
 
 # Not root at run time. /var/lib/genu/logs exists and is the user's so that a named volume mounted there (the
 # cores' session logs) starts out writable by it.

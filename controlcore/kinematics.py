@@ -21,7 +21,7 @@ from functools import cached_property
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.linalg4 import solve4
+from controlcore import _kernels
 
 __all__ = [
     "LAB_START_POSE",
@@ -442,94 +442,24 @@ def limit_violations(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> list[str]
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Scalar fast path: one pose, plain floats.  A 4x4 numpy call costs microseconds of overhead each, which
-# the 100 Hz tick cannot afford several times over.
-
-
-def _ik_jd_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ...]) -> tuple[list, list]:
-    ax0, bx0, by0, cx0, cy0, ds, pax, pbx, pby, pcx, pcy = g
-    ct, st, cp, sp = math.cos(y2), math.sin(y2), math.cos(y3), math.sin(y3)
-    # The three UPS limbs unrolled: on this path (15 calls a tick: plant, FK monitor, pose indices) the
-    # loop's tuple packing and indexed stores cost a quarter of the function.
-    # Row i of J_D is (z_x, z_z, (r x z)_y, (r x z) . n).
-    u = pax * cp
-    ry = pax * sp
-    rx, rz = u * ct, -u * st
-    dx, dy, dz = y0 + rx - ax0, ry, y1 + rz
-    q1 = math.sqrt(dx * dx + dy * dy + dz * dz)
-    inv = 1.0 / q1
-    zx, zy, zz = dx * inv, dy * inv, dz * inv
-    j1 = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
-    u = pbx * cp - pby * sp
-    ry = pbx * sp + pby * cp
-    rx, rz = u * ct, -u * st
-    dx, dy, dz = y0 + rx - bx0, ry - by0, y1 + rz
-    q2 = math.sqrt(dx * dx + dy * dy + dz * dz)
-    inv = 1.0 / q2
-    zx, zy, zz = dx * inv, dy * inv, dz * inv
-    j2 = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
-    u = pcx * cp - pcy * sp
-    ry = pcx * sp + pcy * cp
-    rx, rz = u * ct, -u * st
-    dx, dy, dz = y0 + rx - cx0, ry - cy0, y1 + rz
-    q3 = math.sqrt(dx * dx + dy * dy + dz * dz)
-    inv = 1.0 / q3
-    zx, zy, zz = dx * inv, dy * inv, dz * inv
-    j3 = [zx, zz, rz * zx - rx * zz, (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct]
-    dx = y0 - ds
-    q4 = math.sqrt(dx * dx + y1 * y1)
-    return [q1, q2, q3, q4], [j1, j2, j3, [dx / q4, y1 / q4, 0.0, 0.0]]
+# Scalar fast path: one pose, plain floats, through the compiled kernels (controlcore/_kernels.c).  A 4x4
+# numpy call costs microseconds of overhead each, and the interpreter about 100 instructions per float
+# operation, which the 100 Hz tick and the plant's 2 ms steps cannot afford: the kernels evaluate the
+# same expressions as the array functions above, in the same order, to the last bit.
 
 
 def lengths_and_jacobian_floats(
     y0: float, y1: float, y2: float, y3: float, geom: Geometry = PAPER_GEOMETRY
 ) -> tuple[list[float], list[list[float]]]:
     """q and J_D at one pose as plain lists (for integrators that stay in Python floats)."""
-    return _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
+    return _kernels.ik_jd(y0, y1, y2, y3, geom._scalars)
 
 
 def lengths_and_jacobian(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> tuple[Array, Array]:
     """q (4,) [m] and J_D (4, 4) at one pose, by the scalar fast path (for loops and the plant)."""
     y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
-    q, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
+    q, jd = _kernels.ik_jd(y0, y1, y2, y3, geom._scalars)
     return np.array(q), np.array(jd)
-
-
-def _adj_rows23_det(jd: list) -> tuple[list, list, float]:
-    """Rows 2 and 3 of adj(J_D) and det J_D, unrolled with J_D[3, 2] = J_D[3, 3] = 0.
-
-    adj[k, i] = (-1)^(i+k) minor(i, k); every minor is built from the 2x2 determinants of two of the
-    first three rows, computed once.
-    """
-    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, _, _) = jd
-    # rows 1, 2
-    x01, x02, x03 = b0 * c1 - b1 * c0, b0 * c2 - b2 * c0, b0 * c3 - b3 * c0
-    x12, x13, x23 = b1 * c2 - b2 * c1, b1 * c3 - b3 * c1, b2 * c3 - b3 * c2
-    # rows 0, 2 and rows 0, 1
-    u02, u03, u12, u13 = a0 * c2 - a2 * c0, a0 * c3 - a3 * c0, a1 * c2 - a2 * c1, a1 * c3 - a3 * c1
-    w02, w03, w12, w13 = a0 * b2 - a2 * b0, a0 * b3 - a3 * b0, a1 * b2 - a2 * b1, a1 * b3 - a3 * b1
-    a = [
-        d0 * x13 - d1 * x03,
-        -(d0 * u13 - d1 * u03),
-        d0 * w13 - d1 * w03,
-        -(a0 * x13 - a1 * x03 + a3 * x01),
-    ]
-    b = [
-        -(d0 * x12 - d1 * x02),
-        d0 * u12 - d1 * u02,
-        -(d0 * w12 - d1 * w02),
-        a0 * x12 - a1 * x02 + a2 * x01,
-    ]
-    det = -d0 * (a1 * x23 - a2 * x13 + a3 * x12) + d1 * (a0 * x23 - a2 * x03 + a3 * x02)
-    return a, b, det
-
-
-def _det_scalar(jd: list) -> float:
-    """det J_D alone, by the expression of _adj_rows23_det (forward kinematics needs only its sign)."""
-    (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, _, _) = jd
-    x02, x03 = b0 * c2 - b2 * c0, b0 * c3 - b3 * c0
-    x12, x13, x23 = b1 * c2 - b2 * c1, b1 * c3 - b3 * c1, b2 * c3 - b3 * c2
-    return -d0 * (a1 * x23 - a2 * x13 + a3 * x12) + d1 * (a0 * x23 - a2 * x03 + a3 * x02)
 
 
 def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
@@ -541,32 +471,12 @@ def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
 def evaluate_pose_floats(
     y0: float, y1: float, y2: float, y3: float, geom: Geometry = PAPER_GEOMETRY
 ) -> tuple[PoseIndices, list[list[float]]]:
-    """evaluate_pose at a pose of plain floats, with J_D's rows also as plain lists (for the tick)."""
-    q, jd = _ik_jd_scalar(y0, y1, y2, y3, geom._scalars)
-    (a0, a1, a2, a3), (b0, b1, b2, b3), det = _adj_rows23_det(jd)
-    # The six pairs unrolled in the order 12 13 14 23 24 34; a pure-translation OTS (a zero (a, b)
-    # column) gives NaN in every pair it is in, and counts as 0 for the minimum.
-    z0, z1, z2, z3 = a0 == 0.0 and b0 == 0.0, a1 == 0.0 and b1 == 0.0, a2 == 0.0 and b2 == 0.0, a3 == 0.0 and b3 == 0.0
-    zero = (z0 or z1, z0 or z2, z0 or z3, z1 or z2, z1 or z3, z2 or z3)
-    deg, atan2, nan = math.degrees, math.atan2, math.nan
-    om = [
-        nan if zero[0] else deg(atan2(abs(a0 * b1 - b0 * a1), abs(a0 * a1 + b0 * b1))),
-        nan if zero[1] else deg(atan2(abs(a0 * b2 - b0 * a2), abs(a0 * a2 + b0 * b2))),
-        nan if zero[2] else deg(atan2(abs(a0 * b3 - b0 * a3), abs(a0 * a3 + b0 * b3))),
-        nan if zero[3] else deg(atan2(abs(a1 * b2 - b1 * a2), abs(a1 * a2 + b1 * b2))),
-        nan if zero[4] else deg(atan2(abs(a1 * b3 - b1 * a3), abs(a1 * a3 + b1 * b3))),
-        nan if zero[5] else deg(atan2(abs(a2 * b3 - b2 * a3), abs(a2 * a3 + b2 * b3))),
-    ]
-    if True in zero or (best := min(om)) != best:
-        # a zero column (counts as 0), or NaN first in the list (which min() would return): the first
-        # smallest by hand
-        best, best_k = math.inf, 0
-        for k in range(6):
-            val = 0.0 if zero[k] else om[k]
-            if val < best:
-                best, best_k = val, k
-    else:
-        best_k = om.index(best)  # the first smallest, as the loop finds it
+    """evaluate_pose at a pose of plain floats, with J_D's rows also as plain lists (for the tick).
+
+    A pure-translation OTS (a zero (a, b) column of adj(J_D)) gives NaN in every pair it is in, and counts
+    as 0 for the minimum; the pair is the first smallest in the order 12 13 14 23 24 34.
+    """
+    q, jd, det, om, best, best_k = _kernels.pose_indices(y0, y1, y2, y3, geom._scalars)
     (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23), j3 = jd
     return (
         PoseIndices(
@@ -583,78 +493,18 @@ def evaluate_pose_floats(
 
 
 def omega_min_at(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> float:
-    """Omega_min [deg] alone at one pose, the cheapest path (for look-ahead candidates); NaN counts as 0."""
+    """Omega_min [deg] alone at one pose, the cheapest path (for look-ahead candidates); NaN counts as 0.
+
+    J_D's rows enter unnormalised (the limb vectors d_i, not z_i = d_i / q_i): that scales the OTS
+    (a_i, b_i) by q_i > 0 and leaves every angle as it is (the same values as omega_angles to 1e-13 deg).
+    """
     y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
-    return _omega_min_scalar(y0, y1, y2, y3, geom._scalars)
+    return _kernels.omega_min(y0, y1, y2, y3, geom._scalars)
 
 
 def omega_min_many(poses: list[list[float]], geom: Geometry = PAPER_GEOMETRY) -> list[float]:
     """omega_min_at for each of a few poses given as plain (y0, y1, y2, y3) rows."""
-    g = geom._scalars
-    return [_omega_min_scalar(y0, y1, y2, y3, g) for y0, y1, y2, y3 in poses]
-
-
-def _omega_min_scalar(y0: float, y1: float, y2: float, y3: float, g: tuple[float, ...]) -> float:
-    """Omega_min alone: IK, J_D and rows 2, 3 of its adjugate fused, with two exact shortcuts.
-
-    J_D's rows enter unnormalised (the limb vectors d_i, not z_i = d_i / q_i): that scales column i of
-    J_D^-1, so the OTS (a_i, b_i), by q_i > 0 and leaves every angle as it is, without the four square
-    roots and divisions (the same values to 1e-13 deg).  Each column's sign is dropped too (the folding
-    into [0, 90] deg takes |cross| and |dot|).
-    """
-    ax0, bx0, by0, cx0, cy0, ds, pax, pbx, pby, pcx, pcy = g
-    ct, st, cp, sp = math.cos(y2), math.sin(y2), math.cos(y3), math.sin(y3)
-    # J_D rows (unnormalised) of the UPS limbs A, B, C and of the RPU limb D = (y0 - d_s, y1, 0, 0)
-    u = pax * cp
-    ry = pax * sp
-    rx, rz = u * ct, -u * st
-    dx, dy, dz = y0 + rx - ax0, ry, y1 + rz
-    a0, a1, a2, a3 = dx, dz, rz * dx - rx * dz, (ry * dz - rz * dy) * st + (rx * dy - ry * dx) * ct
-    u = pbx * cp - pby * sp
-    ry = pbx * sp + pby * cp
-    rx, rz = u * ct, -u * st
-    dx, dy, dz = y0 + rx - bx0, ry - by0, y1 + rz
-    b0, b1, b2, b3 = dx, dz, rz * dx - rx * dz, (ry * dz - rz * dy) * st + (rx * dy - ry * dx) * ct
-    u = pcx * cp - pcy * sp
-    ry = pcx * sp + pcy * cp
-    rx, rz = u * ct, -u * st
-    dx, dy, dz = y0 + rx - cx0, ry - cy0, y1 + rz
-    c0, c1, c2, c3 = dx, dz, rz * dx - rx * dz, (ry * dz - rz * dy) * st + (rx * dy - ry * dx) * ct
-    d0 = y0 - ds
-    # the (theta, psi) rows of adj(J_D) by column, as in _adj_rows23_det
-    x01, x02, x03 = b0 * c1 - b1 * c0, b0 * c2 - b2 * c0, b0 * c3 - b3 * c0
-    x12, x13 = b1 * c2 - b2 * c1, b1 * c3 - b3 * c1
-    u02, u03, u12, u13 = a0 * c2 - a2 * c0, a0 * c3 - a3 * c0, a1 * c2 - a2 * c1, a1 * c3 - a3 * c1
-    w02, w03, w12, w13 = a0 * b2 - a2 * b0, a0 * b3 - a3 * b0, a1 * b2 - a2 * b1, a1 * b3 - a3 * b1
-    p0, q0 = d0 * x13 - y1 * x03, d0 * x12 - y1 * x02
-    p1, q1 = d0 * u13 - y1 * u03, d0 * u12 - y1 * u02
-    p2, q2 = d0 * w13 - y1 * w03, d0 * w12 - y1 * w02
-    p3, q3 = a0 * x13 - a1 * x03 + a3 * x01, a0 * x12 - a1 * x02 + a2 * x01
-    # A pure-translation OTS (a zero column) makes Omega 0 whichever pair it is in.
-    if (p0 == 0.0 and q0 == 0.0) or (p1 == 0.0 and q1 == 0.0) or (p2 == 0.0 and q2 == 0.0) or (p3 == 0.0 and q3 == 0.0):
-        return 0.0
-    # The smallest angle is the smallest |cross| / |dot|, compared cross-multiplied in the pair order
-    # 12 13 14 23 24 34 (unrolled: the pair loop's indexing cost as much as its arithmetic); one atan2.
-    best_c, best_d = 1.0, 0.0
-    c, d = abs(p0 * q1 - q0 * p1), abs(p0 * p1 + q0 * q1)
-    if c * best_d < best_c * d:
-        best_c, best_d = c, d
-    c, d = abs(p0 * q2 - q0 * p2), abs(p0 * p2 + q0 * q2)
-    if c * best_d < best_c * d:
-        best_c, best_d = c, d
-    c, d = abs(p0 * q3 - q0 * p3), abs(p0 * p3 + q0 * q3)
-    if c * best_d < best_c * d:
-        best_c, best_d = c, d
-    c, d = abs(p1 * q2 - q1 * p2), abs(p1 * p2 + q1 * q2)
-    if c * best_d < best_c * d:
-        best_c, best_d = c, d
-    c, d = abs(p1 * q3 - q1 * p3), abs(p1 * p3 + q1 * q3)
-    if c * best_d < best_c * d:
-        best_c, best_d = c, d
-    c, d = abs(p2 * q3 - q2 * p3), abs(p2 * p3 + q2 * q3)
-    if c * best_d < best_c * d:
-        best_c, best_d = c, d
-    return math.degrees(math.atan2(best_c, best_d))
+    return _kernels.omega_min_many(poses, geom._scalars)
 
 
 def forward_kinematics(
@@ -681,8 +531,8 @@ def forward_kinematics(
     if not all(map(math.isfinite, qv + yv)):
         raise FKError("lengths and guess must be finite numbers")
     g = geom._scalars
-    qk, jd = _ik_jd_scalar(*yv, g)
-    yv, _, _, det, it = _fk_newton(qv, yv, qk, jd, _det_scalar(jd), g, tol_m, max_iter)
+    qk, jd = _kernels.ik_jd(*yv, g)
+    yv, _, _, det, it = _fk_newton(qv, yv, qk, jd, _kernels.det(jd), g, tol_m, max_iter)
     return FKResult(y=np.array(yv), iterations=it, det_jd=det)
 
 
@@ -694,40 +544,20 @@ def _fk_newton(
     Returns the solution, IK and J_D at it (None if wrapping the angles changed it: then they were
     evaluated at the unwrapped angles), its det J_D and the iteration count.
     """
-    q0, q1, q2, q3 = qv
-    isfinite = math.isfinite
-    for it in range(max_iter + 1):
-        # the Newton step unrolled over the 4 coordinates (this runs every tick, warm-started)
-        k0, k1, k2, k3 = qk
-        r0, r1, r2, r3 = k0 - q0, k1 - q1, k2 - q2, k3 - q3
-        if max(abs(r0), abs(r1), abs(r2), abs(r3)) < tol_m:
-            w2, w3 = math.remainder(yv[2], 2.0 * math.pi), math.remainder(yv[3], 2.0 * math.pi)
-            if w2 != yv[2] or w3 != yv[3]:
-                yv[2], yv[3] = w2, w3
-                qk = None
-            if yv[1] <= 0.0 or abs(yv[2]) >= math.pi / 2 or abs(yv[3]) >= math.pi / 2:
-                raise FKError(
-                    "forward kinematics converged to a mirror solution that is not a pose of the robot "
-                    f"(zm {yv[1]:.3f} m, theta {yv[2]:.3f} rad, psi {yv[3]:.3f} rad)"
-                )
-            det = _det_scalar(jd)
-            if det * det0 <= 0.0:
-                raise FKError(
-                    f"forward kinematics converged into another assembly mode (det J_D {det:+.4g}, guess {det0:+.4g})"
-                )
-            return yv, qk, None if qk is None else jd, det, it
-        if it == max_iter:
-            break
-        try:
-            s0, s1, s2, s3 = solve4(jd, [r0, r1, r2, r3])
-        except ZeroDivisionError:
-            raise FKError("forward kinematics met a singular J_D (Type II singularity)") from None
-        y0, y1, y2, y3 = yv
-        y0, y1, y2, y3 = y0 - s0, y1 - s1, y2 - s2, y3 - s3
-        yv = [y0, y1, y2, y3]
-        if not (isfinite(y0) and isfinite(y1) and isfinite(y2) and isfinite(y3)):
-            break
-        qk, jd = _ik_jd_scalar(y0, y1, y2, y3, g)
+    status, yv, qk, jd, det, it = _kernels.fk_newton(qv, yv, qk, jd, det0, g, tol_m, max_iter)
+    if status == 0:
+        return yv, qk, jd, det, it
+    if status == 1:
+        raise FKError(
+            "forward kinematics converged to a mirror solution that is not a pose of the robot "
+            f"(zm {yv[1]:.3f} m, theta {yv[2]:.3f} rad, psi {yv[3]:.3f} rad)"
+        )
+    if status == 2:
+        raise FKError(
+            f"forward kinematics converged into another assembly mode (det J_D {det:+.4g}, guess {det0:+.4g})"
+        )
+    if status == 3:
+        raise FKError("forward kinematics met a singular J_D (Type II singularity)")
     raise FKError(f"forward kinematics did not converge to {tol_m:g} m in {max_iter} iterations")
 
 
@@ -751,8 +581,8 @@ class FKTracker:
         self._g = geom._scalars
         self.tol_m, self.max_iter = tol_m, max_iter
         self.y = yv
-        self._qk, self._jd = _ik_jd_scalar(*yv, self._g)
-        self._det = _det_scalar(self._jd)
+        self._qk, self._jd = _kernels.ik_jd(*yv, self._g)
+        self._det = _kernels.det(self._jd)
 
     def update(self, q: list[float]) -> list[float]:
         """The pose [m, m, rad, rad] of lengths q (4 floats), from the previous one; raises FKError."""
@@ -764,8 +594,8 @@ class FKTracker:
             [q0, q1, q2, q3], list(self.y), self._qk, self._jd, self._det, self._g, self.tol_m, self.max_iter
         )
         if qk is None:  # the angles were wrapped by whole turns: IK at the returned pose
-            qk, jd = _ik_jd_scalar(*yv, self._g)
-            det = _det_scalar(jd)
+            qk, jd = _kernels.ik_jd(*yv, self._g)
+            det = _kernels.det(jd)
         self.y, self._qk, self._jd, self._det = yv, qk, jd, det
         return yv
 

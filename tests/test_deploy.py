@@ -191,7 +191,7 @@ def test_the_dockerfile_installs_the_lock_with_hashes_and_runs_as_a_user():
     lines = [ln.strip() for ln in (ROOT / "Dockerfile").read_text(encoding="utf-8").splitlines()]
     assert "FROM python:3.11-slim" in lines
     assert "RUN pip install --require-hashes -r requirements.lock" in lines
-    assert any(ln.startswith("RUN pip install --no-deps -e .") for ln in lines)
+    assert any(ln.startswith("&& pip install --no-deps -e .") for ln in lines)  # after the compiler's install
     users = [ln.split()[1] for ln in lines if ln.startswith("USER ")]
     assert users and users[-1] not in ("root", "0")
     ignored = (ROOT / ".dockerignore").read_text(encoding="utf-8").split()
