@@ -392,6 +392,66 @@ static PyObject *py_solve4(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return list_of(x, 4);
 }
 
+/* x of m^T x = r, by solve4 on the transposed rows (the gravity balance J_D^T G = -W_g). */
+static PyObject *py_solve4_transposed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double m[4][4], t[4][4], r[4], x[4];
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "expected (m, r)");
+        return NULL;
+    }
+    if (read_matrix(args[0], m) < 0 || read_vector(args[1], 4, r, "the right-hand side") < 0)
+        return NULL;
+    for (int i = 0; i < 4; i++)
+        for (int j = 0; j < 4; j++)
+            t[i][j] = m[j][i];
+    if (solve4(t, r, x) < 0) {
+        PyErr_SetString(PyExc_ZeroDivisionError, "singular 4x4 system");
+        return NULL;
+    }
+    return list_of(x, 4);
+}
+
+/* [x_k] of m x_k = r_k for each right-hand side r_k given as a row (the look-ahead's four candidates). */
+static PyObject *py_solve4_many(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    double m[4][4];
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "expected (m, right-hand sides)");
+        return NULL;
+    }
+    if (read_matrix(args[0], m) < 0)
+        return NULL;
+    PyObject *seq = PySequence_Fast(args[1], "the right-hand sides must be a sequence of 4-number rows");
+    if (seq == NULL)
+        return NULL;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    PyObject *out = PyList_New(n);
+    if (out == NULL) {
+        Py_DECREF(seq);
+        return NULL;
+    }
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double r[4], x[4];
+        PyObject *row;
+        if (read_vector(PySequence_Fast_GET_ITEM(seq, k), 4, r, "a right-hand side") < 0)
+            goto fail;
+        if (solve4(m, r, x) < 0) {
+            PyErr_SetString(PyExc_ZeroDivisionError, "singular 4x4 system");
+            goto fail;
+        }
+        if ((row = list_of(x, 4)) == NULL)
+            goto fail;
+        PyList_SET_ITEM(out, k, row);
+    }
+    Py_DECREF(seq);
+    return out;
+fail:
+    Py_DECREF(out);
+    Py_DECREF(seq);
+    return NULL;
+}
+
 /* Forward kinematics' Newton loop (kinematics.forward_kinematics): from the guess y with IK (qk, jd) and the
  * guess's det J_D det0, iterate y -= J_D^-1 (IK(y) - q) until max |IK(y) - q| < tol.  Returns
  * (status, y, qk, jd, det, iterations): status 0 converged (qk and jd None when wrapping the angles by whole
@@ -474,6 +534,10 @@ static PyMethodDef methods[] = {
     {"det", (PyCFunction)py_det, METH_O, "det(J_D rows) -> det J_D, with J_D[3][2] = J_D[3][3] = 0."},
     {"solve4", (PyCFunction)(void (*)(void))py_solve4, METH_FASTCALL,
      "solve4(m, r) -> x of m x = r (4x4, partial pivoting); ZeroDivisionError on a zero pivot."},
+    {"solve4_transposed", (PyCFunction)(void (*)(void))py_solve4_transposed, METH_FASTCALL,
+     "solve4_transposed(m, r) -> x of m^T x = r (4x4, partial pivoting); ZeroDivisionError on a zero pivot."},
+    {"solve4_many", (PyCFunction)(void (*)(void))py_solve4_many, METH_FASTCALL,
+     "solve4_many(m, rows) -> [x_k] of m x_k = r_k for each row r_k; ZeroDivisionError on a zero pivot."},
     {"fk_newton", (PyCFunction)(void (*)(void))py_fk_newton, METH_FASTCALL,
      "fk_newton(q, y, qk, jd, det0, g, tol_m, max_iter) -> (status, y, qk, jd, det, iterations)."},
     {NULL, NULL, 0, NULL},

@@ -35,7 +35,7 @@ from controlcore.kinematics import (
     evaluate_pose_floats,
     omega_min_many,
 )
-from controlcore.linalg4 import lapack_solve
+from controlcore.linalg4 import solve4_many
 from controlcore.pdg import PDGController, PDGGains
 from controlcore.tracking import reference_lengths
 
@@ -205,13 +205,12 @@ class Controller:
         """The 100 Hz step; ``rate`` < 1 slows the phase (1 runs the exercise as learned, 0 halts it).
 
         The 4-vectors go through it as plain floats, unrolled (a numpy call on 4 floats costs several
-        times its arithmetic); the solves with J_D stay LAPACK's.  Every result is the one of the array
-        expressions to the last bit: the same operations in the same order.
+        times its arithmetic), and the kinematics and the solves with J_D through the compiled kernels
+        (controlcore/_kernels.c).
         """
         cfg = self.config
         y = m.y.tolist()
         ind, jd_rows = evaluate_pose_floats(*y, cfg.geom)
-        jd = ind.jd
         w0, w1, w2, w3 = platform_wrench_to_pose_floats(m.wrench.tolist(), y[2], y[3])
         f_meas = m0, m1, m2, m3 = [-w0, -w1, -w2, -w3]  # the robot's wrench on the patient: minus the reading
         r0, r1, r2, r3 = self.force.reference(self.dmp.x).tolist()
@@ -224,7 +223,7 @@ class Controller:
         else:
             f_h = adm = [0.0] * 4
         if cfg.evader_enabled:
-            eva = self.evader.update_floats(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, y, jd, adm))
+            eva = self.evader.update_floats(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, y, jd_rows, adm))
         else:
             eva = [0.0] * 4
         (e0, e1, e2, e3), (a0, a1, a2, a3) = eva, adm
@@ -237,7 +236,7 @@ class Controller:
             l3 if y3 < l3 else h3 if y3 > h3 else y3,
         ]
         self._q_hold = q_ref_arr = np.array(q_ref)
-        tau = self.pdg.command_floats(q_ref, qd_ref, m.q.tolist(), y, jd)
+        tau = self.pdg.command_floats(q_ref, qd_ref, m.q.tolist(), y, jd_rows)
         # positional, in the fields' order (keywords cost the tick another microsecond)
         return TickOutput(
             np.array(tau),  # tau
@@ -254,7 +253,7 @@ class Controller:
             min(1.0, self.dmp.n / (self.rows - 1)),  # progress
         )
 
-    def _scorer(self, m: Measurement, y: list[float], jd: Array, f_adm: list[float]) -> Score:
+    def _scorer(self, m: Measurement, y: list[float], jd_rows: list[list[float]], f_adm: list[float]) -> Score:
         """The evader's look-ahead: next DMP reference per candidate, its pose to first order, Omega_min."""
         steps, geom = self.config.lookahead_steps, self.config.geom
 
@@ -269,9 +268,8 @@ class Controller:
             for c0, c1, c2, c3 in candidates:
                 n0, n1, n2, n3 = f0 + g0 * c0, f1 + g1 * c1, f2 + g2 * c2, f3 + g3 * c3
                 inside.append(l0 <= n0 <= h0 and l1 <= n1 <= h1 and l2 <= n2 <= h2 and l3 <= n3 <= h3)
-                dq += (n0 - x0, n1 - x1, n2 - x2, n3 - x3)
-            # the four candidates in one solve, J_D factorised once (LAPACK, as the array formulation)
-            dy = lapack_solve(jd, np.array(dq).reshape(4, 4).T).T.tolist()
+                dq.append((n0 - x0, n1 - x1, n2 - x2, n3 - x3))
+            dy = solve4_many(jd_rows, dq)
             y0, y1, y2, y3 = y
             return inside, omega_min_many([[y0 + d0, y1 + d1, y2 + d2, y3 + d3] for d0, d1, d2, d3 in dy], geom)
 

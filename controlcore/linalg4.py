@@ -1,36 +1,19 @@
 """4x4 linear algebra in plain floats: below numpy's per-call overhead for the tick and the plant.
 
 ``solve4`` (Gaussian elimination with partial pivoting, the first largest |entry| of its column as pivot;
-ZeroDivisionError on a zero pivot) is compiled (controlcore/_kernels.c), as forward kinematics' Newton
-step that uses it.  The Cholesky solver is unrolled: on 4x4, index loops cost more than the arithmetic.
-Where a result must keep LAPACK's bits (the controller's solves with J_D), ``lapack_solve`` and
-``lapack_solve1`` are numpy.linalg.solve's own gufuncs under its error state, without its per-call
-argument checks and casts (two thirds of its cost on a 4x4).
+ZeroDivisionError on a zero pivot), its transposed form and its form for several right-hand sides are
+compiled (controlcore/_kernels.c): the tick's solves with J_D (gravity balance, look-ahead) and forward
+kinematics' Newton step.  numpy.linalg.solve costs about 6 µs a call on a 4x4 under its error state, the
+kernels under 0.5 µs.  The Cholesky solver is unrolled: on 4x4, index loops cost more than the arithmetic.
 """
 
 from __future__ import annotations
 
 import math
 
-import numpy as np
-from numpy.linalg import LinAlgError, _umath_linalg
+from controlcore._kernels import solve4, solve4_many, solve4_transposed
 
-from controlcore._kernels import solve4
-
-__all__ = ["lapack_solve", "lapack_solve1", "solve4", "solve_spd4", "solve_spd4_upper"]
-
-
-def _singular(err: str, flag: int) -> None:
-    raise LinAlgError("Singular matrix")
-
-
-# numpy.linalg.solve's error state: LinAlgError when gesv finds a zero pivot, nothing else reported
-_SOLVE_ERRSTATE = {"call": _singular, "invalid": "call", "over": "ignore", "divide": "ignore", "under": "ignore"}
-
-# a (4, 4) x = b (4, k) for float64 arrays (or lists): numpy.linalg.solve(a, b), the same gesv call
-lapack_solve = np.errstate(**_SOLVE_ERRSTATE)(_umath_linalg.solve)
-# a (4, 4) x = b (4,): numpy.linalg.solve(a, b) for a 1-d b
-lapack_solve1 = np.errstate(**_SOLVE_ERRSTATE)(_umath_linalg.solve1)
+__all__ = ["solve4", "solve4_many", "solve4_transposed", "solve_spd4", "solve_spd4_upper"]
 
 
 def solve_spd4(m: list, r: list) -> list:

@@ -22,8 +22,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from controlcore.dynamics import BodyParams, gravity_force_floats
-from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian
-from controlcore.linalg4 import lapack_solve1
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian_floats
+from controlcore.linalg4 import solve4_transposed
 
 __all__ = ["PDGController", "PDGGains"]
 
@@ -72,24 +72,35 @@ class PDGController:
         """Seed the velocity estimate from a measured q (zero velocity)."""
         self._q_prev = np.asarray(q_meas, dtype=float).tolist()
 
-    def gravity_term(self, y: ArrayLike, jd: Array | None = None) -> Array:
+    def gravity_term(self, y: ArrayLike, jd: ArrayLike | None = None) -> Array:
         """G(y) [N]: actuator forces that balance the model's gravity at pose y (J_D at y may be given)."""
-        if jd is None:
-            jd = lengths_and_jacobian(y, self.geom)[1]
-        w0, w1, w2, w3 = gravity_force_floats(float(y[2]), float(y[3]), self.body)  # type: ignore[index]
-        return lapack_solve1(jd.T, [-w0, -w1, -w2, -w3])  # J_D^T G = -W_g
+        y0, y1, y2, y3 = np.asarray(y, dtype=float).tolist()
+        rows = None if jd is None else np.asarray(jd, dtype=float).tolist()
+        return np.array(self._gravity_floats([y0, y1, y2, y3], rows))
+
+    def _gravity_floats(self, y: list[float], jd_rows: list[list[float]] | None) -> list[float]:
+        if jd_rows is None:
+            jd_rows = lengths_and_jacobian_floats(*y, self.geom)[1]
+        w0, w1, w2, w3 = gravity_force_floats(y[2], y[3], self.body)
+        return solve4_transposed(jd_rows, [-w0, -w1, -w2, -w3])  # J_D^T G = -W_g
 
     def command(
-        self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike, jd: Array | None = None
+        self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike, jd: ArrayLike | None = None
     ) -> Array:
         """Actuator forces [N] for one control period, saturated to +-tau_max_n."""
-        q_ref, qd_ref, q = (np.asarray(a, dtype=float).tolist() for a in (q_ref, qd_ref, q_meas))
-        return np.array(self.command_floats(q_ref, qd_ref, q, y_meas, jd))
+        q_ref, qd_ref, q, y = (np.asarray(a, dtype=float).tolist() for a in (q_ref, qd_ref, q_meas, y_meas))
+        rows = None if jd is None else np.asarray(jd, dtype=float).tolist()
+        return np.array(self.command_floats(q_ref, qd_ref, q, y, rows))
 
     def command_floats(
-        self, q_ref: list[float], qd_ref: list[float], q: list[float], y_meas: ArrayLike, jd: Array | None = None
+        self,
+        q_ref: list[float],
+        qd_ref: list[float],
+        q: list[float],
+        y_meas: list[float],
+        jd_rows: list[list[float]] | None = None,
     ) -> list[float]:
-        """``command`` with the lengths as plain lists (the tick's path).
+        """``command`` with the lengths, the pose and J_D's rows as plain lists (the tick's path).
 
         Unrolled over the 4 actuators: a fifth of the cost of the array expressions, in their order.
         """
@@ -106,7 +117,7 @@ class PDGController:
         t2 = k2 * (r2 - x2) + c2 * (s2 - (x2 - p2) / dt)
         t3 = k3 * (r3 - x3) + c3 * (s3 - (x3 - p3) / dt)
         if self.gravity:
-            g0, g1, g2, g3 = self.gravity_term(y_meas, jd).tolist()
+            g0, g1, g2, g3 = self._gravity_floats(y_meas, jd_rows)
             t0, t1, t2, t3 = t0 + g0, t1 + g1, t2 + g2, t3 + g3
         return [
             -lim if t0 < -lim else lim if t0 > lim else t0,

@@ -1,11 +1,11 @@
-"""Plain-float 4x4 solvers against numpy."""
+"""Plain-float 4x4 solvers (compiled and unrolled) against numpy."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from controlcore.linalg4 import lapack_solve, lapack_solve1, solve4, solve_spd4
+from controlcore.linalg4 import solve4, solve4_many, solve4_transposed, solve_spd4
 
 RNG = np.random.default_rng(42)
 
@@ -28,14 +28,19 @@ def test_singular_and_indefinite_are_refused():
 
 
 @pytest.mark.parametrize("seed", range(20))
-def test_lapack_solves_are_numpys_to_the_bit(seed):
+def test_transposed_and_many_right_hand_sides_match_numpy(seed):
     rng = np.random.default_rng(seed)
     a, b, r = rng.normal(size=(4, 4)), rng.normal(size=(4, 4)), rng.normal(size=4)
-    np.testing.assert_array_equal(lapack_solve(a, b.T), np.linalg.solve(a, b.T))
-    np.testing.assert_array_equal(lapack_solve1(a.T, r.tolist()), np.linalg.solve(a.T, r))
+    assert np.allclose(solve4_transposed(a.tolist(), r.tolist()), np.linalg.solve(a.T, r), rtol=1e-10, atol=1e-12)
+    want = np.linalg.solve(a, b.T).T  # row k solves a x = b[k]
+    assert np.allclose(solve4_many(a.tolist(), b.tolist()), want, rtol=1e-10, atol=1e-12)
+    assert solve4_many(a.tolist(), b.tolist())[2] == solve4(a.tolist(), b[2].tolist())
 
 
-def test_lapack_solve_refuses_a_singular_matrix_as_numpy_does():
-    for solve, rhs in ((lapack_solve, np.eye(4)), (lapack_solve1, [1.0, 0.0, 0.0, 0.0])):
-        with pytest.raises(np.linalg.LinAlgError, match="Singular matrix"):
-            solve(np.zeros((4, 4)), rhs)
+def test_singular_systems_are_refused_by_every_form():
+    for call in (
+        lambda: solve4_transposed(np.zeros((4, 4)).tolist(), [1.0, 0.0, 0.0, 0.0]),
+        lambda: solve4_many(np.zeros((4, 4)).tolist(), [[1.0, 0.0, 0.0, 0.0]]),
+    ):
+        with pytest.raises(ZeroDivisionError):
+            call()
