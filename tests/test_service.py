@@ -244,12 +244,20 @@ def test_sensor_faults_stop_the_robot_and_name_the_cause_within_50_ms(core, faul
     assert core.robot._plant.braked
 
 
-def test_omega_min_below_half_a_degree_without_the_evader_faults(core):
-    params = {"evader_enabled": False, "sing_pin_enabled": False}
-    assert core.cmd("load", {"session": "s-sing", "profile": T1.tolist(), "params": params})["ok"]
-    assert core.cmd("start")["ok"]
-    st = core.wait_state("faulted", timeout=60)
-    assert "Omega_min" in st["fault"] and "not recovering" in st["fault"]
+def test_omega_min_below_half_a_degree_without_the_evader_faults(tmp_path):
+    # T1 from 11 s, the robot at rest on its pose there: Omega_min crosses 2 deg at 14.4 s and 0.5 deg at
+    # 17.2 s of T1 without the evader (genu experiment T1 --evader off), so the fault comes about 6 s in
+    start = 1100
+    core = Core(tmp_path, y0=T1[start])
+    try:
+        params = {"evader_enabled": False, "sing_pin_enabled": False}
+        assert core.cmd("load", {"session": "s-sing", "profile": T1[start:].tolist(), "params": params})["ok"]
+        assert core.cmd("start")["ok"]
+        st = core.wait_state("faulted", timeout=60)
+        assert "Omega_min" in st["fault"] and "not recovering" in st["fault"]
+        assert st["omega_min_deg"] < 0.5 and st["pair"] == [3, 4]  # limbs 3 and 4, as in the paper
+    finally:
+        core.close()
 
 
 def test_the_log_is_served_over_zenoh_in_pages(core):

@@ -260,7 +260,8 @@ def test_the_database_down_for_30_s_mid_session_loses_no_tick(tmp_path):
     clinic: Clinic | None = None
     try:
         clinic = Clinic(tmp_path, via_proxy, core)
-        s = clinic.start_session(T1[:4000])  # 40 s
+        # 32 s: the session ends on the core while the database is still down (from 3 s to 33 s)
+        s = clinic.start_session(T1[:3200])
         time.sleep(3.0)
         proxy.down()
         t_down = time.monotonic()
@@ -271,7 +272,7 @@ def test_the_database_down_for_30_s_mid_session_loses_no_tick(tmp_path):
         done = clinic.wait_ended(s["id"], timeout=60.0)
         assert done["outcome"] == "finished" and done["record_complete"] is True, done
         log = read_log(core.log_dir / f"{s['session_key']}.csv")
-        assert log.complete and done["ticks_stored"] == len(log.rows) >= 3990
+        assert log.complete and done["ticks_stored"] == len(log.rows) >= 3190
         page = clinic.client.get(f"/sessions/{s['id']}/ticks", params={"limit": 10_000}).json()
         assert page["rows"] == log.rows  # every tick once, line for line
     finally:
