@@ -50,9 +50,10 @@ static int parse_pose_geom(PyObject *const *args, Py_ssize_t nargs, double *y, g
     return parse_geom(args[4], g);
 }
 
-/* IK and J_D at one pose: q [m] and the rows (z_x, z_z, (r x z)_y, (r x z) . n) of the three UPS limbs,
- * then the RPU limb's (dx / q4, y1 / q4, 0, 0). */
-static void ik_jd(const double *y, const geom_t *g, double *q, double jd[4][4])
+/* J_D's rows at one pose: for each UPS limb (v_x, v_z, (r x v)_y, (r x v) . n) and for the RPU limb
+ * (v_x, v_z, 0, 0), with v the unit limb vector z_i = d_i / q_i (q gets the lengths [m]) or, when q is NULL,
+ * the limb vector d_i itself. */
+static void jd_rows(const double *y, const geom_t *g, double *q, double m[4][4])
 {
     double y0 = y[0], y1 = y[1];
     double ct = cos(y[2]), st = sin(y[2]), cp = cos(y[3]), sp = sin(y[3]);
@@ -63,23 +64,30 @@ static void ik_jd(const double *y, const geom_t *g, double *q, double jd[4][4])
         double u = i == 0 ? px[i] * cp : px[i] * cp - py[i] * sp;
         double ry = i == 0 ? px[i] * sp : px[i] * sp + py[i] * cp;
         double rx = u * ct, rz = -u * st;
-        double dx = y0 + rx - bx[i], dy = i == 0 ? ry : ry - by[i], dz = y1 + rz;
-        double qi = sqrt(dx * dx + dy * dy + dz * dz);
-        double inv = 1.0 / qi;
-        double zx = dx * inv, zy = dy * inv, zz = dz * inv;
-        q[i] = qi;
-        jd[i][0] = zx;
-        jd[i][1] = zz;
-        jd[i][2] = rz * zx - rx * zz;
-        jd[i][3] = (ry * zz - rz * zy) * st + (rx * zy - ry * zx) * ct;
+        double vx = y0 + rx - bx[i], vy = i == 0 ? ry : ry - by[i], vz = y1 + rz;
+        if (q != NULL) {
+            q[i] = sqrt(vx * vx + vy * vy + vz * vz);
+            double inv = 1.0 / q[i];
+            vx = vx * inv;
+            vy = vy * inv;
+            vz = vz * inv;
+        }
+        m[i][0] = vx;
+        m[i][1] = vz;
+        m[i][2] = rz * vx - rx * vz;
+        m[i][3] = (ry * vz - rz * vy) * st + (rx * vy - ry * vx) * ct;
     }
     double dx = y0 - g->ds;
-    double q4 = sqrt(dx * dx + y1 * y1);
-    q[3] = q4;
-    jd[3][0] = dx / q4;
-    jd[3][1] = y1 / q4;
-    jd[3][2] = 0.0;
-    jd[3][3] = 0.0;
+    if (q != NULL) {
+        q[3] = sqrt(dx * dx + y1 * y1);
+        m[3][0] = dx / q[3];
+        m[3][1] = y1 / q[3];
+    } else {
+        m[3][0] = dx;
+        m[3][1] = y1;
+    }
+    m[3][2] = 0.0;
+    m[3][3] = 0.0;
 }
 
 /* Rows 2 and 3 (theta, psi) of adj(J_D) and det J_D, with J_D[3][2] = J_D[3][3] = 0: every minor from the
@@ -116,27 +124,10 @@ static const int PAIR_I[6] = {0, 0, 0, 1, 1, 2}, PAIR_J[6] = {1, 2, 3, 2, 3, 3};
  * pure-translation OTS (a zero column) makes Omega 0 whichever pair it is in. */
 static double omega_min(const double *y, const geom_t *g)
 {
-    double y0 = y[0], y1 = y[1];
-    double ct = cos(y[2]), st = sin(y[2]), cp = cos(y[3]), sp = sin(y[3]);
     double m[4][4];
-    double px[3] = {g->pax, g->pbx, g->pcx}, py[3] = {0.0, g->pby, g->pcy};
-    double bx[3] = {g->ax0, g->bx0, g->cx0}, by[3] = {0.0, g->by0, g->cy0};
-    for (int i = 0; i < 3; i++) {
-        double u = i == 0 ? px[i] * cp : px[i] * cp - py[i] * sp;
-        double ry = i == 0 ? px[i] * sp : px[i] * sp + py[i] * cp;
-        double rx = u * ct, rz = -u * st;
-        double dx = y0 + rx - bx[i], dy = i == 0 ? ry : ry - by[i], dz = y1 + rz;
-        m[i][0] = dx;
-        m[i][1] = dz;
-        m[i][2] = rz * dx - rx * dz;
-        m[i][3] = (ry * dz - rz * dy) * st + (rx * dy - ry * dx) * ct;
-    }
-    m[3][0] = y0 - g->ds;
-    m[3][1] = y1;
-    m[3][2] = 0.0;
-    m[3][3] = 0.0;
+    jd_rows(y, g, NULL, m);
     double p[4], r[4];
-    /* the (theta, psi) rows of adj(J_D) without the signs of rows' alternation: |cross| and |dot| fold them */
+    /* the (theta, psi) rows of adj(J_D); |cross| and |dot| below fold their columns' signs */
     adj_rows23_det(m, p, r);
     for (int k = 0; k < 4; k++)
         if (p[k] == 0.0 && r[k] == 0.0)
@@ -270,6 +261,35 @@ static int read_matrix(PyObject *obj, double m[4][4])
     return 0;
 }
 
+/* [fn(row) for row in rows] for a sequence of 4-number rows; fn returns a new reference or NULL with an
+ * exception set. */
+typedef PyObject *(*row_fn)(const double *row, void *ctx);
+
+static PyObject *map_rows(PyObject *rows, const char *what, const char *row_what, row_fn fn, void *ctx)
+{
+    PyObject *seq = PySequence_Fast(rows, what);
+    if (seq == NULL)
+        return NULL;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    PyObject *out = PyList_New(n);
+    if (out == NULL) {
+        Py_DECREF(seq);
+        return NULL;
+    }
+    for (Py_ssize_t k = 0; k < n; k++) {
+        double row[4];
+        PyObject *item;
+        if (read_vector(PySequence_Fast_GET_ITEM(seq, k), 4, row, row_what) < 0 || (item = fn(row, ctx)) == NULL) {
+            Py_DECREF(out);
+            Py_DECREF(seq);
+            return NULL;
+        }
+        PyList_SET_ITEM(out, k, item);
+    }
+    Py_DECREF(seq);
+    return out;
+}
+
 /* ---- Python functions ----------------------------------------------------------------------------- */
 
 static PyObject *py_ik_jd(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
@@ -278,7 +298,7 @@ static PyObject *py_ik_jd(PyObject *self, PyObject *const *args, Py_ssize_t narg
     geom_t g;
     if (parse_pose_geom(args, nargs, y, &g) < 0)
         return NULL;
-    ik_jd(y, &g, q, jd);
+    jd_rows(y, &g, q, jd);
     PyObject *ql = list_of(q, 4), *rows = ql == NULL ? NULL : rows_of(jd);
     if (rows == NULL) {
         Py_XDECREF(ql);
@@ -293,7 +313,7 @@ static PyObject *py_pose_indices(PyObject *self, PyObject *const *args, Py_ssize
     geom_t g;
     if (parse_pose_geom(args, nargs, y, &g) < 0)
         return NULL;
-    ik_jd(y, &g, q, jd);
+    jd_rows(y, &g, q, jd);
     double det = adj_rows23_det(jd, a, b);
     /* a pure-translation OTS (a zero (a, b) column) gives NaN in every pair it is in, and counts as 0 for
      * the minimum; the minimum is the first smallest */
@@ -335,6 +355,11 @@ static PyObject *py_omega_min(PyObject *self, PyObject *const *args, Py_ssize_t 
     return PyFloat_FromDouble(omega_min(y, &g));
 }
 
+static PyObject *omega_min_of_row(const double *y, void *g)
+{
+    return PyFloat_FromDouble(omega_min(y, (const geom_t *)g));
+}
+
 static PyObject *py_omega_min_many(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     geom_t g;
@@ -344,28 +369,7 @@ static PyObject *py_omega_min_many(PyObject *self, PyObject *const *args, Py_ssi
     }
     if (parse_geom(args[1], &g) < 0)
         return NULL;
-    PyObject *seq = PySequence_Fast(args[0], "poses must be a sequence of 4-number rows");
-    if (seq == NULL)
-        return NULL;
-    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
-    PyObject *out = PyList_New(n);
-    if (out == NULL) {
-        Py_DECREF(seq);
-        return NULL;
-    }
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double y[4];
-        PyObject *f;
-        if (read_vector(PySequence_Fast_GET_ITEM(seq, k), 4, y, "a pose") < 0 ||
-            (f = PyFloat_FromDouble(omega_min(y, &g))) == NULL) {
-            Py_DECREF(out);
-            Py_DECREF(seq);
-            return NULL;
-        }
-        PyList_SET_ITEM(out, k, f);
-    }
-    Py_DECREF(seq);
-    return out;
+    return map_rows(args[0], "poses must be a sequence of 4-number rows", "a pose", omega_min_of_row, &g);
 }
 
 static PyObject *py_det(PyObject *self, PyObject *jd_obj)
@@ -413,6 +417,16 @@ static PyObject *py_solve4_transposed(PyObject *self, PyObject *const *args, Py_
 }
 
 /* [x_k] of m x_k = r_k for each right-hand side r_k given as a row (the look-ahead's four candidates). */
+static PyObject *solve_row(const double *r, void *m)
+{
+    double x[4];
+    if (solve4((double (*)[4])m, r, x) < 0) {
+        PyErr_SetString(PyExc_ZeroDivisionError, "singular 4x4 system");
+        return NULL;
+    }
+    return list_of(x, 4);
+}
+
 static PyObject *py_solve4_many(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
     double m[4][4];
@@ -422,34 +436,7 @@ static PyObject *py_solve4_many(PyObject *self, PyObject *const *args, Py_ssize_
     }
     if (read_matrix(args[0], m) < 0)
         return NULL;
-    PyObject *seq = PySequence_Fast(args[1], "the right-hand sides must be a sequence of 4-number rows");
-    if (seq == NULL)
-        return NULL;
-    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
-    PyObject *out = PyList_New(n);
-    if (out == NULL) {
-        Py_DECREF(seq);
-        return NULL;
-    }
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double r[4], x[4];
-        PyObject *row;
-        if (read_vector(PySequence_Fast_GET_ITEM(seq, k), 4, r, "a right-hand side") < 0)
-            goto fail;
-        if (solve4(m, r, x) < 0) {
-            PyErr_SetString(PyExc_ZeroDivisionError, "singular 4x4 system");
-            goto fail;
-        }
-        if ((row = list_of(x, 4)) == NULL)
-            goto fail;
-        PyList_SET_ITEM(out, k, row);
-    }
-    Py_DECREF(seq);
-    return out;
-fail:
-    Py_DECREF(out);
-    Py_DECREF(seq);
-    return NULL;
+    return map_rows(args[1], "the right-hand sides must be a sequence of 4-number rows", "a right-hand side", solve_row, m);
 }
 
 /* Forward kinematics' Newton loop (kinematics.forward_kinematics): from the guess y with IK (qk, jd) and the
@@ -506,7 +493,7 @@ static PyObject *py_fk_newton(PyObject *self, PyObject *const *args, Py_ssize_t 
             y[i] = y[i] - s[i];
         if (!(isfinite(y[0]) && isfinite(y[1]) && isfinite(y[2]) && isfinite(y[3])))
             break;
-        ik_jd(y, &g, qk, jd);
+        jd_rows(y, &g, qk, jd);
     }
     PyObject *yl = list_of(y, 4);
     if (yl == NULL)
