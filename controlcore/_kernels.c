@@ -3,9 +3,10 @@
  * Each function is the plain-float expression of kinematics.md's IK, J_D (sec. 4.2), adj(J_D) and the OTS
  * angles (sec. 5), one pose at a time: a CPython interpreter spends about 100 instructions on each float
  * operation, which on the evading tick (the measured pose and four look-ahead candidates) was half of the
- * tick.  The operations are written in the order of the array formulation (numpy's jacobian,
- * omega_angles, det_jd) and built with -ffp-contract=off, so no multiply-add is fused: on IEEE doubles the
- * results are those of the same expressions evaluated in Python floats, to the last bit.
+ * tick.  They are the operations of the plain-float Python they replaced, in its order, built with
+ * -ffp-contract=off so that no multiply-add is fused: on IEEE doubles, the same results to the last bit
+ * (checked on 200,000 random poses when they were written); tests/test_kernels.py checks them against the
+ * array formulation (jacobian, omega_angles, det_jd) to rounding.
  *
  * The geometry enters as the 11-float tuple Geometry._scalars:
  *     (a_x0, b_x0, b_y0, c_x0, c_y0, d_s, p_ax, p_bx, p_by, p_cx, p_cy)   [m]

@@ -444,8 +444,8 @@ def limit_violations(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> list[str]
 # ---------------------------------------------------------------------------------------------------------
 # Scalar fast path: one pose, plain floats, through the compiled kernels (controlcore/_kernels.c).  A 4x4
 # numpy call costs microseconds of overhead each, and the interpreter about 100 instructions per float
-# operation, which the 100 Hz tick and the plant's 2 ms steps cannot afford: the kernels evaluate the
-# same expressions as the array functions above, in the same order, to the last bit.
+# operation, which the 100 Hz tick and the plant's 2 ms steps cannot afford.  The kernels agree with the
+# array functions above to rounding (tests/test_kernels.py).
 
 
 def lengths_and_jacobian_floats(
