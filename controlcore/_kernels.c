@@ -381,22 +381,6 @@ static PyObject *py_det(PyObject *self, PyObject *jd_obj)
     return PyFloat_FromDouble(det_of(m));
 }
 
-static PyObject *py_solve4(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
-{
-    double m[4][4], r[4], x[4];
-    if (nargs != 2) {
-        PyErr_SetString(PyExc_TypeError, "expected (m, r)");
-        return NULL;
-    }
-    if (read_matrix(args[0], m) < 0 || read_vector(args[1], 4, r, "the right-hand side") < 0)
-        return NULL;
-    if (solve4(m, r, x) < 0) {
-        PyErr_SetString(PyExc_ZeroDivisionError, "singular 4x4 system");
-        return NULL;
-    }
-    return list_of(x, 4);
-}
-
 /* x of m^T x = r, by solve4 on the transposed rows (the gravity balance J_D^T G = -W_g). */
 static PyObject *py_solve4_transposed(PyObject *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -520,8 +504,6 @@ static PyMethodDef methods[] = {
     {"omega_min_many", (PyCFunction)(void (*)(void))py_omega_min_many, METH_FASTCALL,
      "omega_min_many(poses, g) -> [Omega_min deg] of each 4-number pose."},
     {"det", (PyCFunction)py_det, METH_O, "det(J_D rows) -> det J_D, with J_D[3][2] = J_D[3][3] = 0."},
-    {"solve4", (PyCFunction)(void (*)(void))py_solve4, METH_FASTCALL,
-     "solve4(m, r) -> x of m x = r (4x4, partial pivoting); ZeroDivisionError on a zero pivot."},
     {"solve4_transposed", (PyCFunction)(void (*)(void))py_solve4_transposed, METH_FASTCALL,
      "solve4_transposed(m, r) -> x of m^T x = r (4x4, partial pivoting); ZeroDivisionError on a zero pivot."},
     {"solve4_many", (PyCFunction)(void (*)(void))py_solve4_many, METH_FASTCALL,

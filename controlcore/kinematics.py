@@ -42,7 +42,6 @@ __all__ = [
     "inverse_kinematics",
     "jacobian",
     "joint_points",
-    "lengths_and_jacobian",
     "lengths_and_jacobian_floats",
     "limb_normal_angles",
     "limit_violations",
@@ -453,13 +452,6 @@ def lengths_and_jacobian_floats(
 ) -> tuple[list[float], list[list[float]]]:
     """q and J_D at one pose as plain lists (for integrators that stay in Python floats)."""
     return _kernels.ik_jd(y0, y1, y2, y3, geom._scalars)
-
-
-def lengths_and_jacobian(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> tuple[Array, Array]:
-    """q (4,) [m] and J_D (4, 4) at one pose, by the scalar fast path (for loops and the plant)."""
-    y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
-    q, jd = _kernels.ik_jd(y0, y1, y2, y3, geom._scalars)
-    return np.array(q), np.array(jd)
 
 
 def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:

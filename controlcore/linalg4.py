@@ -1,19 +1,19 @@
 """4x4 linear algebra in plain floats: below numpy's per-call overhead for the tick and the plant.
 
-``solve4`` (Gaussian elimination with partial pivoting, the first largest |entry| of its column as pivot;
-ZeroDivisionError on a zero pivot), its transposed form and its form for several right-hand sides are
-compiled (controlcore/_kernels.c): the tick's solves with J_D (gravity balance, look-ahead) and forward
-kinematics' Newton step.  numpy.linalg.solve costs about 6 µs a call on a 4x4 under its error state, the
-kernels under 0.5 µs.  The Cholesky solver is unrolled: on 4x4, index loops cost more than the arithmetic.
+The solves with J_D are compiled (controlcore/_kernels.c: Gaussian elimination with partial pivoting, the
+first largest |entry| of its column as pivot; ZeroDivisionError on a zero pivot): ``solve4_transposed``
+(the gravity balance) and ``solve4_many`` (the look-ahead's candidates), beside forward kinematics'
+Newton step inside the kernels.  numpy.linalg.solve costs about 6 µs a call on a 4x4 under its error
+state, the kernels under 0.5 µs.  The Cholesky solver is unrolled: on 4x4, index loops cost more than the arithmetic.
 """
 
 from __future__ import annotations
 
 import math
 
-from controlcore._kernels import solve4, solve4_many, solve4_transposed
+from controlcore._kernels import solve4_many, solve4_transposed
 
-__all__ = ["solve4", "solve4_many", "solve4_transposed", "solve_spd4", "solve_spd4_upper"]
+__all__ = ["solve4_many", "solve4_transposed", "solve_spd4", "solve_spd4_upper"]
 
 
 def solve_spd4(m: list, r: list) -> list:

@@ -66,9 +66,10 @@ def test_det_and_solve4():
         _, jd = _kernels.ik_jd(*y, G._scalars)
         assert _kernels.det(jd) == pytest.approx(float(np.linalg.det(jd)), rel=1e-9, abs=1e-15)
         r = RNG.normal(size=4)
-        assert_allclose(_kernels.solve4(jd, r.tolist()), np.linalg.solve(jd, r), rtol=1e-9, atol=1e-12)
+        assert_allclose(_kernels.solve4_many(jd, [r.tolist()])[0], np.linalg.solve(jd, r), rtol=1e-9, atol=1e-12)
     with pytest.raises(ZeroDivisionError):
-        _kernels.solve4([[1.0, 2.0, 0.0, 0.0], [2.0, 4.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1]], [1, 0, 0, 0])
+        rank_3 = [[1.0, 2.0, 0.0, 0.0], [2.0, 4.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0, 0, 0, 1]]
+        _kernels.solve4_many(rank_3, [[1, 0, 0, 0]])
 
 
 def test_forward_kinematics_round_trip():
@@ -90,7 +91,7 @@ def test_forward_kinematics_round_trip():
         (lambda: _kernels.omega_min_many([[0.0, 0.6, 0.0]], G._scalars), ValueError),
         (lambda: _kernels.omega_min_many(3.0, G._scalars), TypeError),
         (lambda: _kernels.det([[1.0] * 4] * 3), ValueError),
-        (lambda: _kernels.solve4([[1.0] * 4] * 4, [1.0] * 3), ValueError),
+        (lambda: _kernels.solve4_many([[1.0] * 4] * 4, [[1.0] * 3]), ValueError),
     ],
 )
 def test_bad_arguments_raise_instead_of_crashing(call, error):
