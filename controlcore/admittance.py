@@ -16,12 +16,15 @@ own dynamics instead of dropping to 0.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.dmp import MSDDesign, design_msd, zoh_coefficients, zoh_msd, zoh_step
+from controlcore import _kernels
+from controlcore.dmp import MSDDesign, design_msd, zoh_coefficients, zoh_msd
 
-__all__ = ["Admittance", "admittance_design"]
+__all__ = ["Admittance", "admittance_design", "coupling"]
 
 Array = NDArray[np.float64]
 
@@ -38,8 +41,16 @@ def admittance_design(
     return design_msd(g_adm / gain_dmp, settling_adm_s, rule)
 
 
+def coupling(jd: ArrayLike, f_h: ArrayLike) -> Array:
+    """f_C_adm = J_I^-1 J_D F_H with J_I = I (eq. 27): the Cartesian admittance in joint space.
+
+    The numpy reference of the tick's ``_kernels.matvec4(jd_rows, f_h)``.
+    """
+    return np.asarray(jd, dtype=float) @ np.asarray(f_h, dtype=float)
+
+
 class Admittance:
-    """H_lambda(s) for the 4 Cartesian DOFs with explicit state (F_H, dF_H/dt), kept in plain floats."""
+    """H_lambda(s) for the 4 Cartesian DOFs with explicit state (F_H, dF_H/dt), stepped compiled."""
 
     def __init__(self, design: MSDDesign, dt_s: float) -> None:
         self.design = design
@@ -55,34 +66,7 @@ class Admittance:
         """F_H of the last period."""
         return np.array(self._f)
 
-    def step(self, e_f: Array, sing_pin: bool) -> Array:
+    def step(self, e_f: Sequence[float], sing_pin: bool) -> list[float]:
         """One period with input e_F (eq. 28); ``sing_pin`` True zeroes the input. Returns F_H."""
-        return np.array(
-            self.step_floats(np.broadcast_to(np.asarray(e_f, dtype=float), (len(self._f),)).tolist(), sing_pin)
-        )
-
-    def step_floats(self, e_f: list[float], sing_pin: bool) -> list[float]:
-        """``step`` in plain floats (the tick's path)."""
-        self._f, self._rate = zoh_step(self._coef, self._f, self._rate, self._zero if sing_pin else e_f)
+        self._f, self._rate = _kernels.msd_step(self._coef, self._f, self._rate, self._zero if sing_pin else e_f)
         return self._f
-
-    @staticmethod
-    def coupling(jd: Array, f_h: Array) -> Array:
-        """f_C_adm = J_I^-1 J_D F_H with J_I = I (eq. 27): the Cartesian admittance in joint space."""
-        return jd @ f_h
-
-    @staticmethod
-    def coupling_floats(jd: list[list[float]], f_h: list[float]) -> list[float]:
-        """``coupling`` with J_D's rows and F_H as plain lists (the tick's path).
-
-        Each row's four products are summed as (0 + 2) + (1 + 3): the 4-wide SIMD sum of the BLAS
-        dgemv that numpy runs for ``jd @ f_h``, so the result keeps its bits.
-        """
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = jd
-        f0, f1, f2, f3 = f_h
-        return [
-            (a0 * f0 + a2 * f2) + (a1 * f1 + a3 * f3),
-            (b0 * f0 + b2 * f2) + (b1 * f1 + b3 * f3),
-            (c0 * f0 + c2 * f2) + (c1 * f1 + c3 * f3),
-            (d0 * f0 + d2 * f2) + (d1 * f1 + d3 * f3),
-        ]

@@ -22,20 +22,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from controlcore import _kernels
 from controlcore.admittance import Admittance, admittance_design
 from controlcore.dmp import DMP, design_msd
-from controlcore.dynamics import BodyParams, platform_wrench_to_pose, platform_wrench_to_pose_floats
+from controlcore.dynamics import BodyParams, platform_wrench_to_pose
 from controlcore.evader import Evader, EvaderParams, Score
 from controlcore.force_profile import ForceProfile
-from controlcore.kinematics import (
-    PAPER_GEOMETRY,
-    Geometry,
-    PoseIndices,
-    evaluate_pose,
-    evaluate_pose_floats,
-    omega_min_many,
-)
-from controlcore.linalg4 import solve4_many
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry, PoseIndices, evaluate_pose, pose_indices
 from controlcore.pdg import PDGController, PDGGains
 from controlcore.tracking import reference_lengths
 
@@ -204,42 +197,33 @@ class Controller:
     def tick(self, m: Measurement, rate: float = 1.0) -> TickOutput:
         """The 100 Hz step; ``rate`` < 1 slows the phase (1 runs the exercise as learned, 0 halts it).
 
-        The 4-vectors go through it as plain floats, unrolled (a numpy call on 4 floats costs several
-        times its arithmetic), and the kinematics and the solves with J_D through the compiled kernels
-        (controlcore/_kernels.c).
+        The 4-vectors go through it as lists of floats into the compiled kernels (controlcore/_kernels.c):
+        a numpy call on 4 floats costs several times its arithmetic.
         """
         cfg = self.config
         y = m.y.tolist()
-        ind, jd_rows = evaluate_pose_floats(*y, cfg.geom)
-        w0, w1, w2, w3 = platform_wrench_to_pose_floats(m.wrench.tolist(), y[2], y[3])
-        f_meas = m0, m1, m2, m3 = [-w0, -w1, -w2, -w3]  # the robot's wrench on the patient: minus the reading
-        r0, r1, r2, r3 = self.force.reference(self.dmp.x).tolist()
-        e_f = [r0 - m0, r1 - m1, r2 - m2, r3 - m3]  # e_F = F_ref - F_meas (eq. 14)
+        kin = _kernels.pose_indices(*y, cfg.geom._scalars)
+        ind, jd = pose_indices(*kin), kin[1]
+        # e_F = F_ref - F_meas (eq. 14), F_meas the robot's wrench on the patient: minus the reading
+        f_meas, e_f = _kernels.force_error(self.force.reference(self.dmp.x).tolist(), m.wrench.tolist(), y[2], y[3])
         singular = ind.omega_min_deg < cfg.evader.omega_lim_deg or abs(ind.det_jd) < cfg.evader.det_lim
         sing_pin = cfg.sing_pin_enabled and singular
         if cfg.admittance_enabled:
-            f_h = self.admittance.step_floats(e_f, sing_pin)
-            adm = Admittance.coupling_floats(jd_rows, f_h)  # f_C_adm = J_D F_H (eq. 27)
+            f_h = self.admittance.step(e_f, sing_pin)  # eq. 28
+            adm = _kernels.matvec4(jd, f_h)  # f_C_adm = J_D F_H (eq. 27)
         else:
             f_h = adm = [0.0] * 4
         if cfg.evader_enabled:
-            eva = self.evader.update_floats(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, y, jd_rows, adm))
+            eva = self.evader.update(ind.omega_min_deg, ind.pair, ind.det_jd, self._scorer(m, y, jd, adm))
         else:
             eva = [0.0] * 4
-        (e0, e1, e2, e3), (a0, a1, a2, a3) = eva, adm
-        (y0, y1, y2, y3), qd_ref = self.dmp.advance([e0 + a0, e1 + a1, e2 + a2, e3 + a3], rate)
-        (l0, l1, l2, l3), (h0, h1, h2, h3) = self._q_lo, self._q_hi
-        q_ref = [
-            l0 if y0 < l0 else h0 if y0 > h0 else y0,
-            l1 if y1 < l1 else h1 if y1 > h1 else y1,
-            l2 if y2 < l2 else h2 if y2 > h2 else y2,
-            l3 if y3 < l3 else h3 if y3 > h3 else y3,
-        ]
+        q_dmp, qd_ref = self.dmp.advance((eva, adm), rate)  # f_C = f_C_eva + f_C_adm (eq. 30)
+        q_ref = [min(max(v, lo), hi) for v, lo, hi in zip(q_dmp, self._q_lo, self._q_hi, strict=True)]  # Fig. 1
         self._q_hold = q_ref_arr = np.array(q_ref)
-        tau = self.pdg.command_floats(q_ref, qd_ref, m.q.tolist(), y, jd_rows)
+        tau = self.pdg.command(q_ref, qd_ref, m.q.tolist(), y, jd)
         # positional, in the fields' order (keywords cost the tick another microsecond)
         return TickOutput(
-            np.array(tau),  # tau
+            tau,  # tau
             q_ref_arr,  # q_ref
             np.array(qd_ref),  # qd_ref
             ind,  # indices
@@ -253,24 +237,14 @@ class Controller:
             min(1.0, self.dmp.n / (self.rows - 1)),  # progress
         )
 
-    def _scorer(self, m: Measurement, y: list[float], jd_rows: list[list[float]], f_adm: list[float]) -> Score:
+    def _scorer(self, m: Measurement, y: list[float], jd: list[list[float]], f_adm: list[float]) -> Score:
         """The evader's look-ahead: next DMP reference per candidate, its pose to first order, Omega_min."""
-        steps, geom = self.config.lookahead_steps, self.config.geom
+        steps, dmp, geom = self.config.lookahead_steps, self.dmp, self.config.geom
 
         def score(candidates: list[list[float]]) -> tuple[list[bool], list[float]]:
-            g0, g1, g2, g3 = self.dmp.coupling_gain_floats(steps)
-            f0, f1, f2, f3 = self.dmp.free_response_floats(steps)
-            a0, a1, a2, a3 = f_adm
-            f0, f1, f2, f3 = f0 + g0 * a0, f1 + g1 * a1, f2 + g2 * a2, f3 + g3 * a3  # q_free, with f_C_adm
-            (l0, l1, l2, l3), (h0, h1, h2, h3) = self._q_lo, self._q_hi
-            x0, x1, x2, x3 = m.q.tolist()
-            inside, dq = [], []
-            for c0, c1, c2, c3 in candidates:
-                n0, n1, n2, n3 = f0 + g0 * c0, f1 + g1 * c1, f2 + g2 * c2, f3 + g3 * c3
-                inside.append(l0 <= n0 <= h0 and l1 <= n1 <= h1 and l2 <= n2 <= h2 and l3 <= n3 <= h3)
-                dq.append((n0 - x0, n1 - x1, n2 - x2, n3 - x3))
-            dy = solve4_many(jd_rows, dq)
-            y0, y1, y2, y3 = y
-            return inside, omega_min_many([[y0 + d0, y1 + d1, y2 + d2, y3 + d3] for d0, d1, d2, d3 in dy], geom)
+            free, gain = dmp.free_response(steps), dmp.coupling_gain(steps)
+            return _kernels.lookahead(
+                candidates, free, gain, f_adm, self._q_lo, self._q_hi, m.q.tolist(), y, jd, geom._scalars
+            )
 
         return score

@@ -19,17 +19,21 @@ k = 1000 N/m, d = 100 N·s/m, m = 2.5 kg, the paper's sec. VII.B numbers).
 Discretisation: the linear part is integrated exactly under a zero-order hold of its input
 k g + f(x) + f_C over each period (matrix exponential, computed once); the phase exactly,
 x_{n+1} = x_n exp(-alpha_x dt / tau).  The forcing term is learned by locally weighted regression
-(eq. 2 with s = x) from a demonstration table sampled at dt.
+(eq. 2 with s = x) from a demonstration table sampled at dt.  The step itself is compiled
+(``_kernels.msd_step``); tests compare it with Phi and Gamma of ``zoh_msd`` applied in numpy.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import expm
+
+from controlcore import _kernels
 
 __all__ = [
     "DMP",
@@ -39,8 +43,6 @@ __all__ = [
     "design_msd",
     "zoh_coefficients",
     "zoh_msd",
-    "zoh_position",
-    "zoh_step",
 ]
 
 Array = NDArray[np.float64]
@@ -113,62 +115,11 @@ def zoh_msd(design: MSDDesign, dt_s: float) -> tuple[Array, Array]:
 
 
 def zoh_coefficients(phi: Array, gamma: Array) -> tuple[list[float], ...]:
-    """Phi, Gamma of zoh_msd as plain lists (p00, p01, p10, p11, g0, g1), each over the DOFs, for zoh_step."""
-    return (*phi.reshape(-1, 4).T.tolist(), *gamma.T.tolist())
+    """Phi, Gamma of zoh_msd as the compiled step's rows (p00, p01, p10, p11, g0, g1), each over the DOFs.
 
-
-def zoh_step(coef: tuple, y: list, v: list, u: list, f_c: list | None = None) -> tuple[list[float], list[float]]:
-    """[y, v] <- Phi [y, v] + Gamma (u + f_c) per DOF, in plain floats.
-
-    Ten array operations on 4 floats cost several times their arithmetic in numpy's per-call overhead;
-    the terms are summed in the order of the array expressions, so the results are the same.
+    ``_kernels.msd_step(coef, y, v, u, *more)`` is then [y, v] <- Phi [y, v] + Gamma (u + sum(more)) per DOF.
     """
-    p00, p01, p10, p11, g0, g1 = coef
-    if len(y) == 4:
-        # unrolled for the robot's 4 DOFs: less than half the cost of the comprehensions below
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = p00, p01, p10, p11
-        (e0, e1, e2, e3), (f0, f1, f2, f3) = g0, g1
-        y0, y1, y2, y3 = y
-        v0, v1, v2, v3 = v
-        u0, u1, u2, u3 = u
-        if f_c is not None:
-            w0, w1, w2, w3 = f_c
-            u0, u1, u2, u3 = u0 + w0, u1 + w1, u2 + w2, u3 + w3
-        return (
-            [
-                a0 * y0 + b0 * v0 + e0 * u0,
-                a1 * y1 + b1 * v1 + e1 * u1,
-                a2 * y2 + b2 * v2 + e2 * u2,
-                a3 * y3 + b3 * v3 + e3 * u3,
-            ],
-            [
-                c0 * y0 + d0 * v0 + f0 * u0,
-                c1 * y1 + d1 * v1 + f1 * u1,
-                c2 * y2 + d2 * v2 + f2 * u2,
-                c3 * y3 + d3 * v3 + f3 * u3,
-            ],
-        )
-    if f_c is not None:
-        u = [a + b for a, b in zip(u, f_c, strict=True)]
-    return (
-        [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p00, p01, g0, y, v, u, strict=True)],
-        [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p10, p11, g1, y, v, u, strict=True)],
-    )
-
-
-def zoh_position(coef: tuple, y: list, v: list, u: list) -> list[float]:
-    """The position of zoh_step(coef, y, v, u) alone, by the same operations (a one-period look-ahead)."""
-    p00, p01, _, _, g0, _ = coef
-    if len(y) == 4:
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (e0, e1, e2, e3) = p00, p01, g0
-        (y0, y1, y2, y3), (v0, v1, v2, v3), (u0, u1, u2, u3) = y, v, u
-        return [
-            a0 * y0 + b0 * v0 + e0 * u0,
-            a1 * y1 + b1 * v1 + e1 * u1,
-            a2 * y2 + b2 * v2 + e2 * u2,
-            a3 * y3 + b3 * v3 + e3 * u3,
-        ]
-    return [a * yi + b * vi + g * ui for a, b, g, yi, vi, ui in zip(p00, p01, g0, y, v, u, strict=True)]
+    return (*phi.reshape(-1, 4).T.tolist(), *gamma.T.tolist())
 
 
 @dataclass(frozen=True)
@@ -361,12 +312,12 @@ class DMP:
         """
         if not self.fitted_:
             self._require_fit()
-        f = None if f_c is None else np.broadcast_to(np.asarray(f_c, dtype=float), (len(self._y),)).tolist()
+        f = () if f_c is None else (np.broadcast_to(np.asarray(f_c, dtype=float), (len(self._y),)).tolist(),)
         return np.array(self.advance(f, rate)[0])
 
-    def advance(self, f_c: list[float] | None = None, rate: float = 1.0) -> tuple[list[float], list[float]]:
-        """``step`` in plain floats (the tick's path): f_C as a list; the new position and velocity."""
-        self._y, self._v = zoh_step(self._coef, self._y, self._v, self._drive(self.x), f_c)
+    def advance(self, couplings: Sequence[Sequence[float]] = (), rate: float = 1.0) -> tuple[list, list]:
+        """``step`` under the sum of the couplings (lists of n floats, eq. 30); the new position and velocity."""
+        self._y, self._v = _kernels.msd_step(self._coef, self._y, self._v, self._drive(self.x), *couplings)
         if rate > 0.0:
             self.x *= self.decay_ if rate == 1.0 else self.decay_**rate
             self._progress += rate
@@ -378,39 +329,31 @@ class DMP:
 
         A constant coupling adds linearly to the free response (the MSD is linear, the forcing term
         depends on the phase only): y_k(f_C) = y_k(0) + G_k f_C with G_k the k-step response to a unit
-        coupling, so the candidates cost one free run.
+        coupling, so the candidates cost one free run.  (The tick's compiled look-ahead,
+        ``_kernels.lookahead``, takes these two terms.)
         """
         if not self.fitted_:
             self._require_fit()
-        return self.free_response(steps) + self.coupling_gain(steps) * np.asarray(f_c, dtype=float)
+        return np.array(self.free_response(steps)) + np.array(self.coupling_gain(steps)) * np.asarray(f_c, dtype=float)
 
-    def free_response(self, steps: int = 1) -> Array:
+    def free_response(self, steps: int = 1) -> list[float]:
         """Position after ``steps`` periods with no coupling, from the current state (untouched)."""
-        return np.array(self.free_response_floats(steps))
-
-    def free_response_floats(self, steps: int = 1) -> list[float]:
-        """free_response as a list (the tick's look-ahead)."""
-        if steps == 1:
-            return zoh_position(self._coef, self._y, self._v, self._drive(self.x))
         y, v, x = self._y, self._v, self.x
         for k in range(steps):
             u = self._drive(x) if k == 0 else self._drives.get(x) or self._forcing_drive(x)
-            y, v = zoh_step(self._coef, y, v, u)
+            y, v = _kernels.msd_step(self._coef, y, v, u)
             x *= self.decay_
         return y
 
-    def coupling_gain(self, steps: int = 1) -> Array:
-        """G_k (n,): the position change after ``steps`` periods per unit constant coupling, from rest."""
-        return np.array(self.coupling_gain_floats(steps))
-
-    def coupling_gain_floats(self, steps: int = 1) -> list[float]:
-        """coupling_gain as a list (cached per horizon)."""
+    def coupling_gain(self, steps: int = 1) -> list[float]:
+        """G_k (n floats): the position change after ``steps`` periods per unit constant coupling, from rest
+        (cached per horizon)."""
         gain = self._gains.get(steps)
         if gain is None:
             n = len(self._kg)
             y, v, one = [0.0] * n, [0.0] * n, [1.0] * n
             for _ in range(steps):
-                y, v = zoh_step(self._coef, y, v, one)
+                y, v = _kernels.msd_step(self._coef, y, v, one)
             gain = self._gains[steps] = y
         return gain
 

@@ -8,8 +8,9 @@ Conventions are those of ``shared/spec/kinematics.md`` (section numbers below re
 * screws ``(s; s0)`` referred to Om; twists ``(omega; v)``, wrenches ``(f; m)`` (sec. 6).
 
 Every function takes a pose of shape ``(4,)`` or a table of shape ``(N, 4)`` (any leading shape works)
-and returns arrays with the same leading shape.  ``evaluate_pose`` is the scalar fast path used on the
-100 Hz control tick; it computes the same numbers as the vectorised functions (the tests check both).
+and returns arrays with the same leading shape: they are the readable reference.  ``evaluate_pose`` and
+forward kinematics run one pose through the compiled kernels (controlcore/_kernels.c), which the tests
+hold to the array functions.
 """
 
 from __future__ import annotations
@@ -36,22 +37,19 @@ __all__ = [
     "constraint_wrenches",
     "det_jd",
     "evaluate_pose",
-    "evaluate_pose_floats",
     "forward_kinematics",
     "forward_kinematics_table",
     "inverse_kinematics",
     "jacobian",
     "joint_points",
-    "lengths_and_jacobian_floats",
     "limb_normal_angles",
     "limit_violations",
     "omega_angles",
     "omega_min",
-    "omega_min_at",
-    "omega_min_many",
     "ots",
     "ots_nullspace",
     "passive_angles",
+    "pose_indices",
     "tws",
     "within_limits",
 ]
@@ -441,62 +439,28 @@ def limit_violations(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> list[str]
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Scalar fast path: one pose, plain floats, through the compiled kernels (controlcore/_kernels.c).  A 4x4
-# numpy call costs microseconds of overhead each, and the interpreter about 100 instructions per float
-# operation, which the 100 Hz tick and the plant's 2 ms steps cannot afford.  The kernels agree with the
-# array functions above to rounding (tests/test_kernels.py).
-
-
-def lengths_and_jacobian_floats(
-    y0: float, y1: float, y2: float, y3: float, geom: Geometry = PAPER_GEOMETRY
-) -> tuple[list[float], list[list[float]]]:
-    """q and J_D at one pose as plain lists (for integrators that stay in Python floats)."""
-    return _kernels.ik_jd(y0, y1, y2, y3, geom._scalars)
+# One pose through the compiled kernels (controlcore/_kernels.c), which the tick and the plant call directly:
+# a 4x4 numpy call costs microseconds of overhead each.  tests/test_kernels.py holds them to the array
+# functions above.
 
 
 def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
-    """IK, J_D, det J_D and the six Omega_ij at one pose, as plain-float arithmetic (the tick's path)."""
-    y0, y1, y2, y3 = map(float, y)  # type: ignore[arg-type]
-    return evaluate_pose_floats(y0, y1, y2, y3, geom)[0]
-
-
-def evaluate_pose_floats(
-    y0: float, y1: float, y2: float, y3: float, geom: Geometry = PAPER_GEOMETRY
-) -> tuple[PoseIndices, list[list[float]]]:
-    """evaluate_pose at a pose of plain floats, with J_D's rows also as plain lists (for the tick).
+    """IK, J_D, det J_D and the six Omega_ij at one pose, compiled.
 
     A pure-translation OTS (a zero (a, b) column of adj(J_D)) gives NaN in every pair it is in, and counts
     as 0 for the minimum; the pair is the first smallest in the order 12 13 14 23 24 34.
     """
-    q, jd, det, om, best, best_k = _kernels.pose_indices(y0, y1, y2, y3, geom._scalars)
-    (j00, j01, j02, j03), (j10, j11, j12, j13), (j20, j21, j22, j23), j3 = jd
-    return (
-        PoseIndices(
-            np.array(q),
-            # from a flat list: a nested one costs numpy twice as much to convert
-            np.array([j00, j01, j02, j03, j10, j11, j12, j13, j20, j21, j22, j23, *j3]).reshape(4, 4),
-            det,
-            np.array(om),
-            best,
-            OMEGA_PAIRS[best_k],
-        ),
-        jd,
-    )
+    y0, y1, y2, y3 = map(float, y)  # type: ignore[arg-type]
+    return pose_indices(*_kernels.pose_indices(y0, y1, y2, y3, geom._scalars))
 
 
-def omega_min_at(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> float:
-    """Omega_min [deg] alone at one pose, the cheapest path (for look-ahead candidates); NaN counts as 0.
-
-    J_D's rows enter unnormalised (the limb vectors d_i, not z_i = d_i / q_i): that scales the OTS
-    (a_i, b_i) by q_i > 0 and leaves every angle as it is (the same values as omega_angles to 1e-13 deg).
-    """
-    y0, y1, y2, y3 = (float(v) for v in y)  # type: ignore[union-attr]
-    return _kernels.omega_min(y0, y1, y2, y3, geom._scalars)
-
-
-def omega_min_many(poses: list[list[float]], geom: Geometry = PAPER_GEOMETRY) -> list[float]:
-    """omega_min_at for each of a few poses given as plain (y0, y1, y2, y3) rows."""
-    return _kernels.omega_min_many(poses, geom._scalars)
+def pose_indices(
+    q: list[float], jd: list[list[float]], det: float, omega: list[float], best: float, best_k: int
+) -> PoseIndices:
+    """PoseIndices from the tuple of _kernels.pose_indices."""
+    # J_D from a flat list: a nested one costs numpy twice as much to convert
+    flat = np.array([*jd[0], *jd[1], *jd[2], *jd[3]]).reshape(4, 4)
+    return PoseIndices(np.array(q), flat, det, np.array(omega), best, OMEGA_PAIRS[best_k])
 
 
 def forward_kinematics(

@@ -16,14 +16,15 @@ the ~20 kg reflected actuator masses of the simulated robot; Kp >= 2e5 N/m goes 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.dynamics import BodyParams, gravity_force_floats
-from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian_floats
-from controlcore.linalg4 import solve4_transposed
+from controlcore import _kernels
+from controlcore.dynamics import BodyParams, gravity_force
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry, jacobian
 
 __all__ = ["PDGController", "PDGGains"]
 
@@ -51,7 +52,11 @@ class PDGGains:
 
 
 class PDGController:
-    """Stateful PD+G: holds the previous encoder sample for the velocity estimate."""
+    """Stateful PD+G: holds the previous encoder sample for the velocity estimate.
+
+    ``command`` runs compiled (``_kernels.pdg``); ``gravity_term`` is its gravity balance in numpy, the
+    reference the tests hold it to.
+    """
 
     def __init__(
         self,
@@ -60,13 +65,13 @@ class PDGController:
         geom: Geometry = PAPER_GEOMETRY,
         gravity: bool = True,
     ) -> None:
-        self.gains = gains or PDGGains()
+        self.gains = g = gains or PDGGains()
         self.body = body or BodyParams()
         self.geom = geom
         self.gravity = gravity
-        self._kp = list(self.gains.kp_n_per_m)
-        self._kd = list(self.gains.kd_n_s_per_m)
-        self._q_prev: list[float] | None = None
+        self._gains = (*map(float, g.kp_n_per_m), *map(float, g.kd_n_s_per_m), float(g.dt_s), float(g.tau_max_n))
+        self._body = self.body._scalars if gravity else None
+        self._q_prev: Sequence[float] | None = None
 
     def reset(self, q_meas: ArrayLike) -> None:
         """Seed the velocity estimate from a measured q (zero velocity)."""
@@ -74,54 +79,24 @@ class PDGController:
 
     def gravity_term(self, y: ArrayLike, jd: ArrayLike | None = None) -> Array:
         """G(y) [N]: actuator forces that balance the model's gravity at pose y (J_D at y may be given)."""
-        y0, y1, y2, y3 = np.asarray(y, dtype=float).tolist()
-        rows = None if jd is None else np.asarray(jd, dtype=float).tolist()
-        return np.array(self._gravity_floats([y0, y1, y2, y3], rows))
-
-    def _gravity_floats(self, y: list[float], jd_rows: list[list[float]] | None) -> list[float]:
-        if jd_rows is None:
-            jd_rows = lengths_and_jacobian_floats(*y, self.geom)[1]
-        w0, w1, w2, w3 = gravity_force_floats(y[2], y[3], self.body)
-        return solve4_transposed(jd_rows, [-w0, -w1, -w2, -w3])  # J_D^T G = -W_g
+        j = jacobian(y, self.geom) if jd is None else np.asarray(jd, dtype=float)
+        return np.linalg.solve(j.T, -gravity_force(y, self.body))  # J_D^T G = -W_g
 
     def command(
-        self, q_ref: ArrayLike, qd_ref: ArrayLike, q_meas: ArrayLike, y_meas: ArrayLike, jd: ArrayLike | None = None
-    ) -> Array:
-        """Actuator forces [N] for one control period, saturated to +-tau_max_n."""
-        q_ref, qd_ref, q, y = (np.asarray(a, dtype=float).tolist() for a in (q_ref, qd_ref, q_meas, y_meas))
-        rows = None if jd is None else np.asarray(jd, dtype=float).tolist()
-        return np.array(self.command_floats(q_ref, qd_ref, q, y, rows))
-
-    def command_floats(
         self,
-        q_ref: list[float],
-        qd_ref: list[float],
-        q: list[float],
-        y_meas: list[float],
-        jd_rows: list[list[float]] | None = None,
-    ) -> list[float]:
-        """``command`` with the lengths, the pose and J_D's rows as plain lists (the tick's path).
+        q_ref: Sequence[float],
+        qd_ref: Sequence[float],
+        q_meas: Sequence[float],
+        y_meas: Sequence[float],
+        jd: Sequence[Sequence[float]] | None = None,
+    ) -> Array:
+        """Actuator forces [N] for one control period, saturated to +-tau_max_n.
 
-        Unrolled over the 4 actuators: a fifth of the cost of the array expressions, in their order.
+        Lists are the fast arguments (arrays work too); ``jd`` is J_D at ``y_meas`` if the caller has it.
         """
-        q_prev = q if self._q_prev is None else self._q_prev
-        self._q_prev = q
-        dt, lim = self.gains.dt_s, self.gains.tau_max_n
-        (k0, k1, k2, k3), (c0, c1, c2, c3) = self._kp, self._kd
-        r0, r1, r2, r3 = q_ref
-        s0, s1, s2, s3 = qd_ref
-        x0, x1, x2, x3 = q
-        p0, p1, p2, p3 = q_prev
-        t0 = k0 * (r0 - x0) + c0 * (s0 - (x0 - p0) / dt)
-        t1 = k1 * (r1 - x1) + c1 * (s1 - (x1 - p1) / dt)
-        t2 = k2 * (r2 - x2) + c2 * (s2 - (x2 - p2) / dt)
-        t3 = k3 * (r3 - x3) + c3 * (s3 - (x3 - p3) / dt)
-        if self.gravity:
-            g0, g1, g2, g3 = self._gravity_floats(y_meas, jd_rows)
-            t0, t1, t2, t3 = t0 + g0, t1 + g1, t2 + g2, t3 + g3
-        return [
-            -lim if t0 < -lim else lim if t0 > lim else t0,
-            -lim if t1 < -lim else lim if t1 > lim else t1,
-            -lim if t2 < -lim else lim if t2 > lim else t2,
-            -lim if t3 < -lim else lim if t3 > lim else t3,
-        ]
+        q_prev = q_meas if self._q_prev is None else self._q_prev
+        self._q_prev = q_meas
+        theta, psi = float(y_meas[2]), float(y_meas[3])
+        if jd is None and self._body is not None:
+            jd = _kernels.ik_jd(*map(float, y_meas), self.geom._scalars)[1]
+        return np.array(_kernels.pdg(q_ref, qd_ref, q_meas, q_prev, self._gains, jd, theta, psi, self._body))

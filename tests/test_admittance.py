@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from controlcore.admittance import Admittance, admittance_design
+from controlcore import _kernels
+from controlcore.admittance import Admittance, admittance_design, coupling
 from controlcore.dmp import DMP, design_msd
 from controlcore.kinematics import inverse_kinematics, jacobian
 
@@ -74,7 +75,7 @@ def test_overall_chain_gain_is_g_adm_in_pose_coordinates(dof):
     e_f = np.zeros(4)
     e_f[dof] = (0.5, 1.0, 0.05, 0.05)[dof]  # about 2 mm or 2 mrad of deviation
     for _ in range(3000):  # 30 s, many t_s_adm
-        f_c = Admittance.coupling(jd, adm.step(e_f, False))
+        f_c = coupling(jd, adm.step(e_f, False))
         q = dmp.step(f_c)
     dy = np.linalg.solve(jd, q - q0)
     want = G_ADM * e_f
@@ -132,13 +133,13 @@ def test_coupling_is_jd_times_f_h():
     jd = rng.normal(size=(4, 4))
     f_h = rng.normal(size=4)
     want = np.array([sum(jd[i, k] * f_h[k] for k in range(4)) for i in range(4)])
-    np.testing.assert_allclose(Admittance.coupling(jd, f_h), want, rtol=1e-12)
-    np.testing.assert_allclose(Admittance.coupling(jacobian(T2_POSE), np.zeros(4)), np.zeros(4))
+    np.testing.assert_allclose(coupling(jd, f_h), want, rtol=1e-12)
+    np.testing.assert_allclose(coupling(jacobian(T2_POSE), np.zeros(4)), np.zeros(4))
 
 
 @pytest.mark.parametrize("seed", range(10))
-def test_coupling_floats_is_the_matrix_product_to_the_bit(seed):
+def test_compiled_coupling_is_the_matrix_product(seed):
     rng = np.random.default_rng(seed)
     jd = jacobian(T2_POSE + rng.normal(scale=0.02, size=4))
     f_h = rng.normal(scale=10.0, size=4)
-    assert Admittance.coupling_floats(jd.tolist(), f_h.tolist()) == Admittance.coupling(jd, f_h).tolist()
+    np.testing.assert_allclose(_kernels.matvec4(jd.tolist(), f_h.tolist()), coupling(jd, f_h), rtol=1e-13, atol=1e-13)

@@ -10,7 +10,8 @@ import pytest
 from scipy.optimize import brentq
 from scipy.signal import cont2discrete
 
-from controlcore.dmp import DMP, PhaseBasis, design_msd, zoh_coefficients, zoh_msd, zoh_position, zoh_step
+from controlcore import _kernels
+from controlcore.dmp import DMP, PhaseBasis, design_msd, zoh_coefficients, zoh_msd
 from controlcore.kinematics import inverse_kinematics
 from controlcore.profiles import lab_table
 
@@ -254,10 +255,16 @@ def test_stepping_before_fit_raises_runtime_error():
         dmp.lookahead(np.zeros((4, 1)))
 
 
-@pytest.mark.parametrize("n", [4, 3])
-def test_zoh_position_is_zoh_steps_position(n):
+@pytest.mark.parametrize("n", [4, 3, 1])
+def test_compiled_step_is_phi_and_gamma_applied(n):
+    """_kernels.msd_step against zoh_msd's Phi, Gamma in numpy, its extra inputs summed into u."""
     rng = np.random.default_rng(n)
     design = design_msd(np.full(n, 0.001), np.linspace(0.2, 0.4, n))
-    coef = zoh_coefficients(*zoh_msd(design, 0.01))
-    y, v, u = (rng.normal(size=n).tolist() for _ in range(3))
-    assert zoh_position(coef, y, v, u) == zoh_step(coef, y, v, u)[0]
+    phi, gamma = zoh_msd(design, 0.01)
+    y, v, u, f1, f2 = (rng.normal(size=n) for _ in range(5))
+    state = np.einsum("nij,nj->ni", phi, np.column_stack((y, v))) + gamma * (u + f1 + f2)[:, None]
+    got_y, got_v = _kernels.msd_step(zoh_coefficients(phi, gamma), y.tolist(), v.tolist(), u.tolist(), f1, f2.tolist())
+    np.testing.assert_allclose(got_y, state[:, 0], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(got_v, state[:, 1], rtol=1e-13, atol=1e-15)
+    with pytest.raises(ValueError, match="entries"):
+        _kernels.msd_step(zoh_coefficients(phi, gamma), y.tolist(), v.tolist(), [0.0] * (n + 1))

@@ -9,14 +9,12 @@ from controlcore.dynamics import (
     GRAVITY_M_S2,
     BodyParams,
     gravity_force,
-    gravity_force_floats,
     mass_matrix,
     platform_wrench_to_pose,
-    platform_wrench_to_pose_floats,
     pose_to_platform_wrench,
     rotation,
 )
-from controlcore.kinematics import jacobian
+from controlcore.kinematics import inverse_kinematics, jacobian
 from controlcore.pdg import PDGController, PDGGains
 
 RNG = np.random.default_rng(7)
@@ -80,6 +78,25 @@ def test_pdg_gravity_term_balances_gravity_through_the_actuators(y):
     assert np.allclose(jacobian(y).T @ g, -gravity_force(y, BODY), atol=1e-9)
 
 
+@pytest.mark.parametrize("y", POSES[:8])
+def test_pdg_command_is_the_law_with_the_gravity_term(y):
+    """The compiled PD+G against its numpy form: Kp e + Kd (qd_ref - dq / dt) + G, saturated."""
+    gains = PDGGains(kp_n_per_m=(5e4, 4e4, 3e4, 2e4), kd_n_s_per_m=(1.5e3, 1e3, 500.0, 100.0), tau_max_n=1500.0)
+    pdg = PDGController(gains, body=BODY)
+    q = inverse_kinematics(y)
+    q_prev, q_ref, qd_ref = q - RNG.normal(scale=1e-4, size=4), q + RNG.normal(scale=2e-3, size=4), RNG.normal(size=4)
+    pdg.reset(q_prev)
+    want = (
+        np.array(gains.kp_n_per_m) * (q_ref - q)
+        + np.array(gains.kd_n_s_per_m) * (qd_ref - (q - q_prev) / gains.dt_s)
+        + pdg.gravity_term(y)
+    )
+    got = pdg.command(q_ref.tolist(), qd_ref.tolist(), q.tolist(), y.tolist(), jacobian(y).tolist())
+    np.testing.assert_allclose(got, np.clip(want, -1500.0, 1500.0), rtol=1e-12, atol=1e-9)
+    pdg.reset(q_prev)
+    np.testing.assert_allclose(pdg.command(q_ref, qd_ref, q, y), got, rtol=1e-12, atol=1e-9)  # J_D from y
+
+
 def test_pdg_law_and_saturation():
     pdg = PDGController(PDGGains(kp_n_per_m=(1e4,) * 4, kd_n_s_per_m=(100.0,) * 4, tau_max_n=50.0), gravity=False)
     q = np.full(4, 0.7)
@@ -107,13 +124,3 @@ def test_bad_gains_name_the_field():
         PDGGains(kp_n_per_m=(1.0, 2.0, 3.0))
     with pytest.raises(ValueError, match="tau_max_n"):
         PDGGains(tau_max_n=0.0)
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_float_paths_are_the_array_functions(seed):
-    rng = np.random.default_rng(seed)
-    y = np.array([0.04, 0.7, 0.1, 0.05]) + rng.normal(scale=0.1, size=4)
-    w = rng.normal(scale=20.0, size=6)
-    body = BodyParams()
-    assert gravity_force_floats(y[2], y[3], body) == gravity_force(y, body).tolist()
-    assert platform_wrench_to_pose_floats(w.tolist(), y[2], y[3]) == platform_wrench_to_pose(w, y).tolist()

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from controlcore.dmp import DMP, design_msd
 from controlcore.evader import DIRECTIONS, Evader, EvaderParams
-from controlcore.kinematics import evaluate_pose, omega_min_at
+from controlcore.kinematics import evaluate_pose, omega_angles, omega_min
 
 ABOVE = 0.1  # |det J_D| well above the 0.015 limit
 T1_END = np.array([0.0166, 0.7076, 0.150447, 0.316777])  # lab T1 pose nearest the singularity
@@ -207,7 +207,7 @@ def test_paper_t1_directions_are_plus_limb3_minus_limb4():
 
     def score(c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         y = T1_END + np.linalg.solve(ind.jd, (dmp.lookahead(c, 1) - ind.q).T).T
-        return np.ones(4, dtype=bool), np.array([omega_min_at(p) for p in y])
+        return np.ones(4, dtype=bool), omega_min(omega_angles(y))[0]
 
     ev = Evader()
     for _ in range(5):

@@ -478,9 +478,11 @@ def test_within_limits_vectorised_agrees_with_the_violation_list(lab_dir):
     assert kin.within_limits(np.loadtxt(lab_dir / "ref_cart_TE0_CF1_VFS1.txt")).all()
 
 
-def test_evaluate_pose_floats_gives_the_indices_and_jd_rows():
+def test_evaluate_pose_gives_the_array_functions_values():
     for y, *_ in NAMED.values():
-        ind, rows = kin.evaluate_pose_floats(*map(float, y))
-        want = kin.evaluate_pose(y)
-        assert rows == want.jd.tolist() == ind.jd.tolist()
-        assert (ind.omega_min_deg, ind.pair, ind.det_jd) == (want.omega_min_deg, want.pair, want.det_jd)
+        ind = kin.evaluate_pose(y)
+        np.testing.assert_allclose(ind.jd, kin.jacobian(y), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(ind.q, kin.inverse_kinematics(y), rtol=0, atol=1e-15)
+        om_min, pair = kin.omega_min(kin.omega_angles(y))
+        assert ind.omega_min_deg == pytest.approx(float(om_min), abs=1e-9) and ind.pair == tuple(pair.tolist())
+        assert ind.det_jd == pytest.approx(float(kin.det_jd(y)), rel=1e-12)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.dynamics import pose_to_platform_wrench_floats
+from controlcore import _kernels
 from controlcore.interfaces import PoseSample, WrenchSample
 from drivers.sim.patient import Patient, PatientSpec
 from drivers.sim.plant import Plant, PlantParams
@@ -177,7 +177,8 @@ class SimRobot:
 
     # WrenchSource
     def _wrench_raw(self) -> list[float]:
-        w0, w1, w2, w3, w4, w5 = pose_to_platform_wrench_floats(self._w_patient, self._plant._y)
+        y = self._plant._y
+        w0, w1, w2, w3, w4, w5 = _kernels.pose_to_wrench(self._w_patient, y[2], y[3])
         b0, b1, b2, b3, b4, b5 = self._ft_bias
         s0, s1, s2, s3, s4, s5 = self._ft_sigma
         n0, n1, n2, n3, n4, n5 = self._rng.standard_normal(6).tolist()

@@ -46,8 +46,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from controlcore.dynamics import BodyParams, body_terms_floats
-from controlcore.kinematics import PAPER_GEOMETRY, Geometry, lengths_and_jacobian_floats
+from controlcore import _kernels
+from controlcore.dynamics import BodyParams
+from controlcore.kinematics import PAPER_GEOMETRY, Geometry
 
 __all__ = ["Plant", "PlantParams"]
 
@@ -94,8 +95,9 @@ class PlantParams:
 class Plant:
     """The plant's true state; only the simulated driver may read it.
 
-    The step runs in plain floats, unrolled: at 4 DOFs numpy's per-call overhead would cost more than
-    the arithmetic, and the plant takes five steps per control period.
+    The step is compiled (``_kernels.plant_step``; mass_matrix and gravity_force of controlcore.dynamics
+    are its numpy reference): at 4 DOFs numpy's per-call overhead would cost more than the arithmetic, and
+    the plant takes five steps per control period.
     """
 
     def __init__(self, params: PlantParams, y0: ArrayLike) -> None:
@@ -106,12 +108,8 @@ class Plant:
         self.braked = False
         self._q_lock = [0.0, 0.0, 0.0, 0.0]
         self._steps = 0
-        self._q_lo = [v - params.end_stop_margin_m for v in params.geom.q_min]
-        self._q_hi = [v + params.end_stop_margin_m for v in params.geom.q_max]
         self._body_every = params.body_update_steps
-        self._geom = params.geom
-        self._m_act = params.actuator_inertia_kg
-        self._kb = params.brake_stiffness_n_per_m
+        self._g = params.geom._scalars
         self._step_constants(params.step_s)
         self._refresh_body()
         self.end_stop = [False, False, False, False]
@@ -138,29 +136,32 @@ class Plant:
             raise ValueError(f"the plant step must be positive and at most {self.p.step_s} s")
         if h != self._h:
             self._step_constants(h)
-            self._lhs_body()
 
     def _step_constants(self, h: float) -> None:
         p = self.p
         self._h = h
         # Joint-space diagonal terms (inertia + h damping + h^2 stiffness) of a free, a braked and an
-        # end-stopped actuator, constant while the step is.
-        self._w_free = p.actuator_inertia_kg + h * p.actuator_friction_n_s_per_m
+        # end-stopped actuator, constant while the step is, in _kernels.plant_step's order.
+        w_free = p.actuator_inertia_kg + h * p.actuator_friction_n_s_per_m
         kb = p.brake_stiffness_n_per_m
-        self._w_brake = self._w_free + h * p.brake_damping_n_s_per_m + h * h * kb
-        self._w_stop = h * p.end_stop_damping_n_s_per_m + h * h * p.end_stop_stiffness_n_per_m
-        self._h_damp = [h * d for d in p.platform_damping]
+        w_brake = w_free + h * p.brake_damping_n_s_per_m + h * h * kb
+        w_stop = h * p.end_stop_damping_n_s_per_m + h * h * p.end_stop_stiffness_n_per_m
+        margin = p.end_stop_margin_m
+        self._constants = (
+            h,
+            p.actuator_inertia_kg,
+            w_free,
+            w_brake,
+            w_stop,
+            kb,
+            p.end_stop_stiffness_n_per_m,
+            *(v - margin for v in p.geom.q_min),
+            *(v + margin for v in p.geom.q_max),
+            *(h * d for d in p.platform_damping),
+        )
 
     def _refresh_body(self) -> None:
-        y = self._y
-        self._m_y, self._w_g = body_terms_floats(y[2], y[3], self.p.body)  # M_y flat, by rows
-        self._lhs_body()
-
-    def _lhs_body(self) -> None:
-        # the upper triangle of M_y + h D_y (D_y diagonal), by rows
-        hd0, hd1, hd2, hd3 = self._h_damp
-        m00, m01, m02, m03, _, m11, m12, m13, _, _, m22, m23, _, _, _, m33 = self._m_y
-        self._m_yd = (m00 + hd0, m01, m02, m03, m11 + hd1, m12, m13, m22 + hd2, m23, m33 + hd3)
+        self._m_y, self._w_g = _kernels.body_terms(self._y[2], self._y[3], self.p.body._scalars)
 
     def kinematics(self) -> tuple[list[float], list[list[float]]]:
         """q [m] and J_D at the current pose, plain lists not to be modified.
@@ -168,7 +169,7 @@ class Plant:
         Computed once per pose: the encoders read it and the next step reuses it.
         """
         if self._qj is None:
-            self._qj = lengths_and_jacobian_floats(*self._y, self.p.geom)
+            self._qj = _kernels.ik_jd(*self._y, self._g)
         return self._qj
 
     def set_brake(self, on: bool) -> None:
@@ -179,102 +180,15 @@ class Plant:
     def step(self, tau_n: list[float], w_ext: list[float]) -> None:
         """Advance one fixed step under actuator forces tau [N] and external generalized force W_ext.
 
-        Both are 4 plain floats (the driver's lists): numpy scalars would work, but each operation on them
-        costs several times a float's.
+        Both are 4 floats (the driver's lists: the kernel reads a list fastest).
         """
-        h = self._h
         if self._steps % self._body_every == 0:
             self._refresh_body()
         self._steps += 1
-        y0, y1, y2, y3 = self._y
-        v0, v1, v2, v3 = self._v
-        qj = self._qj  # kinematics(), inlined
-        q, jd = qj if qj is not None else lengths_and_jacobian_floats(y0, y1, y2, y3, self._geom)
-        # Rows of J_D per actuator; the RPU limb's row is (d0, d1, 0, 0), and its zero terms are left out
-        # below (adding them would change nothing but the sign of a zero).
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, _, _) = jd
-        # Joint-space diagonal terms w and forces f per actuator.
-        q0, q1, q2, q3 = q
-        if self.braked:
-            kb, (k0, k1, k2, k3) = self._kb, self._q_lock
-            wa = wb = wc = wd = self._w_brake
-            fa, fb, fc, fd = -kb * (q0 - k0), -kb * (q1 - k1), -kb * (q2 - k2), -kb * (q3 - k3)
-        else:
-            wa = wb = wc = wd = self._w_free
-            fa, fb, fc, fd = tau_n
-        (lo0, lo1, lo2, lo3), (hi0, hi1, hi2, hi3) = lo, hi = self._q_lo, self._q_hi
-        if lo0 <= q0 <= hi0 and lo1 <= q1 <= hi1 and lo2 <= q2 <= hi2 and lo3 <= q3 <= hi3:
-            if True in self.end_stop:
-                self.end_stop = [False, False, False, False]
-        else:
-            w, f = [wa, wb, wc, wd], [fa, fb, fc, fd]
-            ks = self.p.end_stop_stiffness_n_per_m
-            for i in range(4):
-                over = q[i] - hi[i] if q[i] > hi[i] else q[i] - lo[i] if q[i] < lo[i] else 0.0
-                self.end_stop[i] = over != 0.0
-                if over != 0.0:
-                    w[i] += self._w_stop
-                    f[i] -= ks * over
-            (wa, wb, wc, wd), (fa, fb, fc, fd) = w, f
-        m_act = self._m_act
-        # g_i = m_act (J v)_i + h f_i: the actuators' momentum and impulse, mapped back by J^T below.
-        ga = m_act * (a0 * v0 + a1 * v1 + a2 * v2 + a3 * v3) + h * fa
-        gb = m_act * (b0 * v0 + b1 * v1 + b2 * v2 + b3 * v3) + h * fb
-        gc = m_act * (c0 * v0 + c1 * v1 + c2 * v2 + c3 * v3) + h * fc
-        gd = m_act * (d0 * v0 + d1 * v1) + h * fd
-        # lhs = M_y + h D_y + J^T diag(w) J, symmetric positive definite: the upper triangle suffices.
-        m00, m01, m02, m03, m11, m12, m13, m22, m23, m33 = self._m_yd
-        xa, xb, xc, xd = wa * a0, wb * b0, wc * c0, wd * d0
-        l00 = m00 + xa * a0 + xb * b0 + xc * c0 + xd * d0
-        l01 = m01 + xa * a1 + xb * b1 + xc * c1 + xd * d1
-        l02 = m02 + xa * a2 + xb * b2 + xc * c2
-        l03 = m03 + xa * a3 + xb * b3 + xc * c3
-        xa, xb, xc, xd = wa * a1, wb * b1, wc * c1, wd * d1
-        l11 = m11 + xa * a1 + xb * b1 + xc * c1 + xd * d1
-        l12 = m12 + xa * a2 + xb * b2 + xc * c2
-        l13 = m13 + xa * a3 + xb * b3 + xc * c3
-        xa, xb, xc = wa * a2, wb * b2, wc * c2
-        l22 = m22 + xa * a2 + xb * b2 + xc * c2
-        l23 = m23 + xa * a3 + xb * b3 + xc * c3
-        xa, xb, xc = wa * a3, wb * b3, wc * c3
-        l33 = m33 + xa * a3 + xb * b3 + xc * c3
-        # rhs = M_y v + J^T g + h (W_ext + W_g)
-        n00, n01, n02, n03, n10, n11, n12, n13, n20, n21, n22, n23, n30, n31, n32, n33 = self._m_y
-        e0, e1, e2, e3 = w_ext
-        w0, w1, w2, w3 = self._w_g
-        r0 = n00 * v0 + n01 * v1 + n02 * v2 + n03 * v3 + a0 * ga + b0 * gb + c0 * gc + d0 * gd + h * (e0 + w0)
-        r1 = n10 * v0 + n11 * v1 + n12 * v2 + n13 * v3 + a1 * ga + b1 * gb + c1 * gc + d1 * gd + h * (e1 + w1)
-        r2 = n20 * v0 + n21 * v1 + n22 * v2 + n23 * v3 + a2 * ga + b2 * gb + c2 * gc + h * (e2 + w2)
-        r3 = n30 * v0 + n31 * v1 + n32 * v2 + n33 * v3 + a3 * ga + b3 * gb + c3 * gc + h * (e3 + w3)
-        # lhs v = rhs by linalg4.solve_spd4_upper's Cholesky, inlined (the same operations in the same order)
-        if l00 <= 0.0:
-            raise ValueError("matrix is not positive definite")
-        sqrt = math.sqrt
-        c00 = sqrt(l00)
-        c10, c20, c30 = l01 / c00, l02 / c00, l03 / c00
-        s1 = l11 - c10 * c10
-        if s1 <= 0.0:
-            raise ValueError("matrix is not positive definite")
-        c11 = sqrt(s1)
-        c21, c31 = (l12 - c20 * c10) / c11, (l13 - c30 * c10) / c11
-        s2 = l22 - c20 * c20 - c21 * c21
-        if s2 <= 0.0:
-            raise ValueError("matrix is not positive definite")
-        c22 = sqrt(s2)
-        c32 = (l23 - c30 * c20 - c31 * c21) / c22
-        s3 = l33 - c30 * c30 - c31 * c31 - c32 * c32
-        if s3 <= 0.0:
-            raise ValueError("matrix is not positive definite")
-        c33 = sqrt(s3)
-        z0 = r0 / c00
-        z1 = (r1 - c10 * z0) / c11
-        z2 = (r2 - c20 * z0 - c21 * z1) / c22
-        z3 = (r3 - c30 * z0 - c31 * z1 - c32 * z2) / c33
-        v3 = z3 / c33
-        v2 = (z2 - c32 * v3) / c22
-        v1 = (z1 - c21 * v2 - c31 * v3) / c11
-        v0 = (z0 - c10 * v1 - c20 * v2 - c30 * v3) / c00
-        self._v = [v0, v1, v2, v3]
-        self._y = [y0 + h * v0, y1 + h * v1, y2 + h * v2, y3 + h * v3]
+        q, jd = self.kinematics()
+        lock = self._q_lock if self.braked else None
+        self._y, self._v, self.end_stop = _kernels.plant_step(
+            self._y, self._v, q, jd, tau_n, w_ext, self._m_y, self._w_g, lock, self._constants
+        )
         self._qj = None
-        self.t_s += h
+        self.t_s += self._h
