@@ -253,10 +253,6 @@ class DMP:
         self.reset()
         return self
 
-    def forcing(self, x: float) -> Array:
-        """f(x) of eq. 2, shape (n,)."""
-        return self.basis_.evaluate(self.weights_, x)
-
     # -- running -------------------------------------------------------------------------------------
     @property
     def y(self) -> Array:

@@ -18,6 +18,7 @@ from controlcore.dynamics import (
     platform_wrench_to_pose,
     pose_to_platform_wrench,
 )
+from controlcore.force_profile import admittance_error
 from drivers.sim.plant import Plant, PlantParams
 
 G = kin.PAPER_GEOMETRY
@@ -108,7 +109,7 @@ def test_wrench_maps_and_body_terms_match_the_array_functions(y):
     w6, w4, f_ref = RNG.normal(scale=20.0, size=6), RNG.normal(scale=20.0, size=4), RNG.normal(size=4)
     f_meas, e_f = _kernels.force_error(f_ref.tolist(), w6.tolist(), y[2], y[3])
     assert_allclose(f_meas, -platform_wrench_to_pose(w6, y), rtol=1e-13, atol=1e-12)
-    assert_allclose(e_f, f_ref + platform_wrench_to_pose(w6, y), rtol=1e-13, atol=1e-12)  # eq. 14
+    assert_allclose(e_f, admittance_error(f_ref, -platform_wrench_to_pose(w6, y)), rtol=1e-13, atol=1e-12)  # eq. 14
     assert_allclose(_kernels.pose_to_wrench(w4.tolist(), y[2], y[3]), pose_to_platform_wrench(w4, y), atol=1e-12)
     m_y, w_g = _kernels.body_terms(y[2], y[3], BODY._scalars)
     assert_allclose(np.reshape(m_y, (4, 4)), mass_matrix(y, BODY), rtol=1e-13, atol=1e-14)
