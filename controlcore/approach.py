@@ -139,9 +139,9 @@ def plan_approach(
     # the shortest whole number of periods within every speed limit (and the shortest duration)
     duration = max(float(np.max(PEAK_OVER_MEAN * np.abs(delta) / lim.speeds)), lim.min_duration_s)
     periods = max(1, math.ceil(duration / dt_s - 1e-9))
-    t = np.arange(periods + 1) * dt_s
+    t = np.arange(periods + 1, dtype=np.float64) * dt_s
     total = periods * dt_s
-    s, ds = _minimum_jerk(t / total)
+    s, ds = _minimum_jerk(np.asarray(t / total, dtype=np.float64))
     poses = a + s[:, None] * delta
     poses[-1] = b  # exactly the first pose, not its rounding
     rates = (ds / total)[:, None] * delta

@@ -155,7 +155,7 @@ class PhaseBasis:
         return math.exp(-self.alpha_x * self.dt_s / self.tau_s)
 
     def phase(self, rows: int) -> Array:
-        return self.decay ** np.arange(rows)
+        return np.asarray(self.decay ** np.arange(rows), dtype=np.float64)
 
     def fit(self, target: Array) -> Array:
         """LWR weights (n_basis, n) so that sum w Psi x / sum Psi approximates ``target`` (T, n) row by row."""

@@ -151,7 +151,7 @@ class Geometry:
         return (ax, bx, by, cx, cy, self.d_s, pax, pbx, pby, pcx, pcy)
 
 
-PAPER_GEOMETRY = Geometry()
+PAPER_GEOMETRY: Geometry = Geometry()
 
 
 class FKError(ValueError):
@@ -549,7 +549,7 @@ class FKTracker:
         yv, qk, jd, det, _ = _fk_newton(
             [q0, q1, q2, q3], list(self.y), self._qk, self._jd, self._det, self._g, self.tol_m, self.max_iter
         )
-        if qk is None:  # the angles were wrapped by whole turns: IK at the returned pose
+        if qk is None or jd is None:  # the angles were wrapped by whole turns: IK at the returned pose
             qk, jd = _kernels.ik_jd(*yv, self._g)
             det = _kernels.det(jd)
         self.y, self._qk, self._jd, self._det = yv, qk, jd, det

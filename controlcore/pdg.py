@@ -71,7 +71,7 @@ class PDGController:
         self.gravity = gravity
         self._gains = (*map(float, g.kp_n_per_m), *map(float, g.kd_n_s_per_m), float(g.dt_s), float(g.tau_max_n))
         self._body = self.body._scalars if gravity else None
-        self._q_prev: Sequence[float] | None = None
+        self._q_prev: Sequence[float] | Array | None = None
 
     def reset(self, q_meas: ArrayLike) -> None:
         """Seed the velocity estimate from a measured q (zero velocity)."""
@@ -84,11 +84,11 @@ class PDGController:
 
     def command(
         self,
-        q_ref: Sequence[float],
-        qd_ref: Sequence[float],
-        q_meas: Sequence[float],
-        y_meas: Sequence[float],
-        jd: Sequence[Sequence[float]] | None = None,
+        q_ref: Sequence[float] | Array,
+        qd_ref: Sequence[float] | Array,
+        q_meas: Sequence[float] | Array,
+        y_meas: Sequence[float] | Array,
+        jd: Sequence[Sequence[float]] | Array | None = None,
     ) -> Array:
         """Actuator forces [N] for one control period, saturated to +-tau_max_n.
 
