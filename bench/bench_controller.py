@@ -99,7 +99,13 @@ def main() -> None:
     ap.add_argument("--baseline", default=BASELINE, help="commit to run beside this tree, or 'none'")
     args = ap.parse_args()
     rev = None if args.baseline == "none" or os.environ.get(NO_BASELINE_ENV) else args.baseline
-    base = baseline_figures(rev) if rev else {}
+    base: dict[str, tuple[float, float | None]] = {}
+    if rev:
+        try:
+            base = baseline_figures(rev)
+        except (OSError, subprocess.CalledProcessError) as exc:  # no git, no compiler, or the commit is not here
+            print(f"baseline {rev} not run: {exc}")
+            rev = None
     peer = f"commit {rev}" if rev else None
     profile = lab_table("T1")
     fifo = realtime_like_the_core()
