@@ -76,6 +76,9 @@ SessionDep = Annotated[Session, Depends(get_session)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 
 
+UNAUTHENTICATED = "not authenticated: send Authorization: Bearer <token> (from POST /api/v1/auth/login)"
+
+
 def _unauthorized(detail: str) -> HTTPException:
     return HTTPException(status.HTTP_401_UNAUTHORIZED, detail, headers={"WWW-Authenticate": "Bearer"})
 
@@ -101,7 +104,7 @@ async def get_current_user(request: Request, token: Annotated[str | None, Depend
     """The active account holding this unexpired token: from the token cache (no database call, no thread)
     or else looked up in the thread pool."""
     if not token:
-        raise _unauthorized("not authenticated: send Authorization: Bearer <token> (from POST /api/v1/auth/login)")
+        raise _unauthorized(UNAUTHENTICATED)
     cache: TokenCache = request.app.state.token_cache
     digest = security.token_digest(token)
     user = cache.get(digest)

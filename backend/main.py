@@ -15,8 +15,11 @@ from backend.config import Settings
 from backend.core_link import CoreLink
 from backend.ingest import Ingestor
 from backend.migrate import upgrade_to_head
+from backend.plot_points import PlotCache
 from backend.profile_cache import ProfileCache
 from backend.rehearsal import Rehearsals
+from backend.request_guard import BodyGuard
+from backend.security_headers import SecurityHeaders
 from backend.token_cache import TokenCache
 from db.engine import make_engine, make_sessionmaker
 from web import dashboard
@@ -69,7 +72,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.token_cache = TokenCache()
     app.state.profile_cache = ProfileCache()
+    app.state.plot_cache = PlotCache()
     errors.install(app)
+    app.add_middleware(BodyGuard)
+    app.add_middleware(SecurityHeaders, viewer_url=settings.viewer_url)
     app.include_router(health.router)
     for router in api_routers:
         app.include_router(router, prefix=API_PREFIX)

@@ -12,6 +12,7 @@ from sqlalchemy import Connection, Row
 from backend.crud import profiles as crud
 from backend.crud.errors import TooLarge
 from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
+from backend.plot_points import PlotCache
 from backend.profile_cache import ProfileCache
 from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.profiles import ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
@@ -22,6 +23,8 @@ router = APIRouter(prefix="/profiles", tags=["profiles"])
 
 MAX_UPLOAD_BYTES = 8 * 1024 * 1024
 """Largest accepted table file (each of position and force); above it: 413 naming the field."""
+MAX_UPLOAD_REQUEST_BYTES = 2 * MAX_UPLOAD_BYTES + 64 * 1024
+"""The upload's whole body (both files and the form's fields): the API's 1 MB cap does not apply to it."""
 
 
 async def _read(field: str, upload: UploadFile) -> bytes:
@@ -77,7 +80,7 @@ async def list_profiles(
     return await in_thread(request, _page, request.app.state.profile_cache, name, patient_id, skip, limit)
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
+@router.post("", status_code=status.HTTP_201_CREATED, max_body_size=MAX_UPLOAD_REQUEST_BYTES)
 async def create_profile(
     session: SessionDep,
     user: TherapistUser,
@@ -119,5 +122,7 @@ def get_table(
 
 
 @router.get("/{profile_id}/plot")
-def get_plot(session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePlot:
-    return ProfilePlot(**crud.plot(crud.get_profile(session, profile_id)))
+def get_plot(request: Request, session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePlot:
+    """Every series cut to at most 2000 points, each bucket's min and max kept (``backend.plot_points``)."""
+    cache: PlotCache = request.app.state.plot_cache
+    return cache.get_or_make(profile_id, lambda: ProfilePlot(**crud.plot(crud.get_profile(session, profile_id))))

@@ -1,0 +1,295 @@
+"""The clinic service probed as an attacker on the clinic's network would, against ``genu api`` as a real
+process (its memory read from /proc/<pid>/status): request bodies, plot sizes, unknown robots, password
+guessing, revoked tokens, weak passwords, security headers and the last admin. The live stream's revocation
+is in test_live.py (it needs a core), the file modes in test_file_modes.py, the compose file in
+test_deploy.py."""
+
+from __future__ import annotations
+
+import select
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from tests.backend.conftest import create_account
+from tests.backend.test_cli_backend import GENU, environ
+from tests.test_service import free_port
+
+MB = 1024 * 1024
+ADMIN_PASSWORD = "root-password"
+PASSWORD = "secret-pass-word"
+VIEWER_URL = "http://127.0.0.1:18081"
+
+
+def rss_bytes(pid: int) -> int:
+    """The process's resident set (VmRSS), in bytes."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    raise AssertionError("no VmRSS")
+
+
+class PeakRss:
+    """The largest VmRSS of ``pid`` seen while the block runs (sampled every 5 ms), minus the one before."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid = pid
+        self.before = self.peak = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+
+    def _sample(self) -> None:
+        while not self._stop.wait(0.005):
+            self.peak = max(self.peak, rss_bytes(self.pid))
+
+    def __enter__(self) -> PeakRss:
+        self.before = self.peak = rss_bytes(self.pid)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.peak = max(self.peak, rss_bytes(self.pid))
+
+    @property
+    def growth(self) -> int:
+        return self.peak - self.before
+
+
+class Api:
+    """``genu api`` on a fresh SQLite database, no core; an admin ``root`` and a therapist and viewer."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.database_url = f"sqlite:///{tmp / 'genu.db'}"
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        env = environ(tmp, self.database_url) | {
+            "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}",
+            "GENU_ROBOTS": "genu1,genu2",
+            "GENU_VIEWER_URL": VIEWER_URL,
+        }
+        self.proc = subprocess.Popen(
+            [GENU, "api", "--port", str(self.port)], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+        )
+        self.clients: list[httpx.Client] = []
+        try:
+            deadline = time.monotonic() + 30.0
+            while True:
+                assert self.proc.poll() is None, "genu api exited"
+                try:
+                    if httpx.get(f"{self.url}/healthz", timeout=2.0).status_code == 200:
+                        break
+                except httpx.TransportError:
+                    pass
+                assert time.monotonic() < deadline, "genu api did not start"
+                time.sleep(0.1)
+            create_account(self.database_url, "root", "admin", ADMIN_PASSWORD)
+            self.admin = self.client("root", ADMIN_PASSWORD)
+            self.therapist = self.account("therapist")
+            self.viewer = self.account("viewer")
+        except BaseException:
+            self.close()
+            raise
+
+    def login(self, name: str, password: str) -> httpx.Response:
+        return httpx.post(f"{self.url}/api/v1/auth/login", data={"username": name, "password": password})
+
+    def client(self, name: str, password: str) -> httpx.Client:
+        r = self.login(name, password)
+        assert r.status_code == 200, r.text
+        token = r.json()["access_token"]
+        c = httpx.Client(base_url=f"{self.url}/api/v1", headers={"Authorization": f"Bearer {token}"}, timeout=60)
+        self.clients.append(c)
+        return c
+
+    _n = 0
+
+    def account(self, role: str, password: str = PASSWORD) -> httpx.Client:
+        Api._n += 1
+        name = f"{role}{Api._n}"
+        r = self.admin.post("/users", json={"name": name, "role": role, "password": password})
+        assert r.status_code == 201, r.text
+        return self.client(name, password)
+
+    def close(self) -> None:
+        for c in self.clients:
+            c.close()
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+@pytest.fixture(scope="module")
+def api(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Api]:
+    a = Api(tmp_path_factory.mktemp("harden"))
+    try:
+        yield a
+    finally:
+        a.close()
+
+
+# ---------------------------------------------------------------- request bodies
+
+
+def send_large_body(port: int, path: str, size: int, token: str | None, chunked: bool) -> tuple[int, int]:
+    """POST ``size`` bytes of a JSON array to ``path`` as fast as the server takes them, until it answers
+    or closes; returns (HTTP status, bytes of body the server accepted before that)."""
+    head = [f"POST {path} HTTP/1.1", f"Host: 127.0.0.1:{port}", "Content-Type: application/json"]
+    head.append("Transfer-Encoding: chunked" if chunked else f"Content-Length: {size}")
+    if token:
+        head.append(f"Authorization: Bearer {token}")
+    chunk = b"[" + b"1," * (32 * 1024) + b"1]"  # one JSON array per chunk: the body is not valid JSON, no matter
+    sent = 0
+    with socket.create_connection(("127.0.0.1", port), timeout=10.0) as s:
+        s.sendall(("\r\n".join(head) + "\r\n\r\n").encode())
+        s.setblocking(False)
+        pending = b""
+        while sent < size:
+            readable, writable, _ = select.select([s], [s], [], 10.0)
+            if readable:
+                break
+            if writable:
+                if not pending:
+                    pending = (b"%x\r\n%s\r\n" % (len(chunk), chunk)) if chunked else chunk
+                try:
+                    n = s.send(pending)
+                except (BrokenPipeError, ConnectionResetError):
+                    break
+                pending = pending[n:]
+                sent += n
+        s.setblocking(True)
+        reply = b""
+        try:
+            while b"\r\n" not in reply:
+                data = s.recv(4096)
+                if not data:
+                    break
+                reply += data
+        except ConnectionResetError:
+            pass
+    status = int(reply.split(b" ", 2)[1]) if reply.startswith(b"HTTP/1.1 ") else 0
+    return status, sent
+
+
+@pytest.mark.parametrize("chunked", [False, True], ids=["content-length", "chunked"])
+def test_a_200_mb_body_is_refused_before_it_is_read(api, chunked):
+    token = api.therapist.headers["Authorization"].removeprefix("Bearer ")
+    results: dict[str, tuple[int, int]] = {}
+
+    def probe(key: str, tok: str | None) -> None:
+        results[key] = send_large_body(api.port, "/api/v1/patients", 200 * MB, tok, chunked)
+
+    with PeakRss(api.proc.pid) as rss:
+        probe("no token", None)
+        probe("token", token)
+        two = [threading.Thread(target=probe, args=(f"parallel {i}", None if i else token)) for i in range(2)]
+        for t in two:
+            t.start()
+        for t in two:
+            t.join()
+    print(f"\nbody cap ({'chunked' if chunked else 'content-length'}): RSS +{rss.growth / MB:.1f} MB;", results)
+    assert results["no token"][0] == 401 and results["parallel 1"][0] == 401
+    assert results["token"][0] == 413 and results["parallel 0"][0] == 413
+    # what the server took in before it answered: the 1 MB cap and the sockets' buffers, not 200 MB
+    assert all(sent < 16 * MB for _, sent in results.values()), results
+    assert rss.growth < 50 * MB, rss.growth
+    # the API still answers, and an ordinary body still goes through
+    r = api.therapist.post(
+        "/patients", json={"code": f"P-cap-{chunked}", "name": "Ana", "date_of_birth": "1961-04-30", "side": "left"}
+    )
+    assert r.status_code == 201, r.text
+
+
+def test_a_json_body_over_1_mb_is_413_and_an_upload_keeps_its_8_mb_per_file(api):
+    big = {"code": "P-big", "name": "Ana", "date_of_birth": "1961-04-30", "side": "left", "notes": "x" * (MB + 10)}
+    r = api.therapist.post("/patients", json=big)
+    assert r.status_code == 413, r.text
+    r = httpx.post(f"{api.url}/api/v1/patients", json=big)  # no token: the 401 comes first
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", r.text
+    r = api.therapist.post("/profiles", data={"name": "big"}, files={"position": ("p", b"0" * (9 * MB))})
+    assert r.status_code == 413 and "position: larger than 8 MB" in r.text, r.text
+
+
+# ---------------------------------------------------------------- plot size
+
+
+def store_long_profile(database_url: str, rows: int, spike_row: int, spike_m: float) -> tuple[int, float]:
+    """A profile of ``rows`` rows stored directly (its table is larger than an upload may be): the lab's T1
+    resampled, with a one-row spike of ``spike_m`` on xm at ``spike_row`` (0-based); its id and the spike's xm."""
+    from backend import feasibility as feas
+    from controlcore.profiles import lab_table
+    from db.engine import make_engine, make_sessionmaker
+    from db.models import Profile
+
+    t1 = lab_table("T1")
+    s = np.linspace(0.0, len(t1) - 1, rows)
+    y = np.column_stack([np.interp(s, np.arange(len(t1)), t1[:, j]) for j in range(4)])
+    y[spike_row, 0] += spike_m
+    engine = make_engine(database_url)
+    try:
+        with make_sessionmaker(engine)() as db:
+            p = Profile(
+                name=f"long-{rows}",
+                version=1,
+                rows=rows,
+                dt_s=0.01,
+                position=feas.to_bytes(y),
+                force=feas.to_bytes(np.zeros_like(y)),
+                feasibility=feas.feasibility(y, 0.01),
+            )
+            db.add(p)
+            db.commit()
+            return p.id, float(y[spike_row, 0])
+    finally:
+        engine.dispose()
+
+
+def test_a_290000_row_plot_is_cut_to_2000_points_a_series_with_its_spike(api):
+    rows, spike_row, spike = 290_000, 123_457, 0.005
+    pid, spiked = store_long_profile(api.database_url, rows, spike_row, spike)
+    replies: list[httpx.Response] = []
+
+    def fetch() -> None:
+        with httpx.Client(headers=api.viewer.headers, timeout=120) as c:
+            replies.append(c.get(f"{api.url}/api/v1/profiles/{pid}/plot"))
+
+    with PeakRss(api.proc.pid) as rss:
+        threads = [threading.Thread(target=fetch) for _ in range(8)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+    sizes = [len(r.content) for r in replies]
+    print(f"\nplot of {rows} rows, 8 at once: RSS +{rss.growth / MB:.1f} MB, replies {max(sizes) / MB:.3f} MB each")
+    assert [r.status_code for r in replies] == [200] * 8, replies[0].text
+    assert max(sizes) <= MB
+    d = replies[0].json()
+    series = [d["t"], d["xm"], d["zm"], d["theta"], d["psi"], d["omega_min_deg"], d["det_jd"], *d["force"].values()]
+    assert all(len(x) == len(d["t"]) <= 2000 for x in series)
+    assert d["t"][0] == 0.0 and d["t"][-1] == pytest.approx((rows - 1) * 0.01)
+    assert np.all(np.diff(d["t"]) >= 0)
+    # the one-row spike is kept at its full height, near its time
+    xm, t = np.array(d["xm"]), np.array(d["t"])
+    (at,) = np.flatnonzero(xm == spiked)
+    assert abs(t[at] - spike_row * 0.01) <= rows * 0.01 / 1000
+    near = xm[np.abs(t - t[at]) < 20.0]
+    assert spiked > np.sort(near)[-2] + 0.8 * spike  # stands out from its neighbours
+    assert rss.growth < 150 * MB, rss.growth
+
+
+def test_a_short_profile_plot_keeps_every_row(api):
+    pid, _ = store_long_profile(api.database_url, 1500, 700, 0.0)
+    d = api.viewer.get(f"/profiles/{pid}/plot").json()
+    assert len(d["t"]) == len(d["xm"]) == 1500 and d["t"][1] == pytest.approx(0.01)
