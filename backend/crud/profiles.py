@@ -13,6 +13,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from backend import feasibility as feas
+from backend import plot_points
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
 from db.models import Patient, Profile, User
@@ -137,18 +138,24 @@ def table(profile: Profile, kind: str) -> np.ndarray:
 
 
 def plot(profile: Profile) -> dict[str, Any]:
-    """JSON series for the web page: time, the four DOF, force (if any), Omega_min and the singular ranges."""
+    """JSON series for the web page: time, the four DOF, force (if any), Omega_min and the singular ranges
+    (1-based rows of the whole table); every series cut to ``plot_points.MAX_POINTS``, extremes kept."""
     y = table(profile, "position")
-    om, det = feas.indices(y)
+    om, det = plot_points.in_chunks(feas.indices, y)
+    k = plot_points.bucket_length(profile.rows)
+
+    def series(x: np.ndarray, magnitude: bool = False) -> list[float]:
+        return plot_points.extremes(x, k, magnitude).tolist()
+
     out: dict[str, Any] = {
-        "t": (np.arange(profile.rows) * profile.dt_s).tolist(),
-        **{c: y[:, i].tolist() for i, c in enumerate(feas.POSE_COLUMNS)},
+        "t": plot_points.times(profile.rows, profile.dt_s, k).tolist(),
+        **{c: series(y[:, i]) for i, c in enumerate(feas.POSE_COLUMNS)},
         "force": None,
-        "omega_min_deg": om.tolist(),
-        "det_jd": det.tolist(),
+        "omega_min_deg": series(om),
+        "det_jd": series(det, magnitude=True),
         "singular_rows": profile.feasibility["singular_rows"],
     }
     if profile.force is not None:
         f = table(profile, "force")
-        out["force"] = {c: f[:, i].tolist() for i, c in enumerate(feas.FORCE_COLUMNS)}
+        out["force"] = {c: series(f[:, i]) for i, c in enumerate(feas.FORCE_COLUMNS)}
     return out

@@ -125,8 +125,9 @@ function uploadForm(patients) {
 }
 
 /** [first, last] 1-based rows to [t_first, t_last] in s. */
-function rowRanges(rows, t) {
-  return rows.map(([a, b]) => [t[Math.max(0, a - 1)], t[Math.min(t.length - 1, b - 1)]]);
+// the plot's series are cut to at most 2000 points: a row's time is (row - 1) * dt, not an index into t
+function rowRanges(rows, dt) {
+  return rows.map(([a, b]) => [(a - 1) * dt, (b - 1) * dt]);
 }
 
 export async function renderPreview(view, page, id) {
@@ -135,7 +136,7 @@ export async function renderPreview(view, page, id) {
   const omegaLim = cfg.omega_lim_deg;
   const detLim = cfg.det_jd_lim;
   const f = p.feasibility;
-  const shaded = rowRanges(d.singular_rows, d.t);
+  const shaded = rowRanges(d.singular_rows, p.dt_s);
   const report = h(
     "div#feasibility",
     { class: f.ok ? "report ok" : "report warn", role: "status" },
