@@ -6,6 +6,7 @@ test_deploy.py."""
 
 from __future__ import annotations
 
+import re
 import select
 import socket
 import subprocess
@@ -293,3 +294,48 @@ def test_a_short_profile_plot_keeps_every_row(api):
     pid, _ = store_long_profile(api.database_url, 1500, 700, 0.0)
     d = api.viewer.get(f"/profiles/{pid}/plot").json()
     assert len(d["t"]) == len(d["xm"]) == 1500 and d["t"][1] == pytest.approx(0.01)
+
+
+# ---------------------------------------------------------------- security headers
+
+
+def test_the_dashboard_and_the_api_send_the_security_headers(api):
+    for r in (
+        httpx.get(f"{api.url}/"),
+        httpx.get(f"{api.url}/static/js/app.js"),
+        api.viewer.get("/auth/me"),
+        httpx.get(f"{api.url}/api/v1/patients"),  # a 401 too
+    ):
+        h = r.headers
+        assert h["x-content-type-options"] == "nosniff" and h["x-frame-options"] == "DENY", r.url
+        assert h["referrer-policy"] == "no-referrer", r.url
+        csp = dict(d.strip().split(" ", 1) for d in h["content-security-policy"].split(";"))
+        assert csp["script-src"] == "'self'" and csp["style-src"] == "'self'" and csp["default-src"] == "'self'"
+        assert csp["frame-src"] == VIEWER_URL and csp["frame-ancestors"] == "'none'", csp
+    index = httpx.get(f"{api.url}/").text
+    # no inline script: every <script> has a src, and no element has an on* handler
+    assert "<script" in index and all("src=" in tag for tag in index.split("<script")[1:])
+    assert re.search(r"<[^>]*\son[a-z]+\s*=", index) is None and "style=" not in index
+
+
+# ---------------------------------------------------------------- unknown robots
+
+
+def test_unknown_robots_are_404_and_leave_nothing_behind(api):
+    c = api.viewer
+    for _ in range(50):  # warm up: the first requests allocate what every later one reuses
+        c.get("/robots/warm-up/state")
+    rng = np.random.default_rng(7)
+    n = 2000
+    with PeakRss(api.proc.pid) as rss:
+        codes = {c.get(f"/robots/r{rng.integers(1 << 62):x}/state").status_code for _ in range(n)}
+    after = rss_bytes(api.proc.pid) - rss.before
+    print(f"\n{n} unknown robots: RSS {after / MB:+.1f} MB after, peak {rss.growth / MB:+.1f} MB")
+    assert codes == {404}
+    # the same number of subscriptions had cost 15 kB each (+30 MB): here a few MB of allocator noise at most
+    assert after < 8 * MB, after
+    assert c.get("/robots/nope/status").status_code == 404 and c.get("/robots/nope/live").status_code == 404
+    assert "not one of the clinic's robots" in c.get("/robots/nope/state").json()["detail"]
+    # the clinic's own robots are still served (no core here: 503 naming it)
+    assert c.get("/robots/genu2/state").status_code == 503
+    assert httpx.get(f"{api.url}/api/v1/robots/nope/live").status_code == 401  # no token: no answer about names

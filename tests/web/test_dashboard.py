@@ -140,13 +140,15 @@ def browser(chromium: Path) -> Iterator:
 
 
 class Page:
-    """One browser tab at 1366x768 and the JavaScript errors it raised."""
+    """One browser tab at 1366x768 and the JavaScript errors (and CSP violations) it raised."""
 
     def __init__(self, browser, stack: Stack) -> None:
         self.context = browser.new_context(viewport=VIEWPORT, accept_downloads=True)
         self.tab = self.context.new_page()
         self.errors: list[str] = []
         self.tab.on("pageerror", lambda exc: self.errors.append(str(exc)))
+        # a CSP violation is no exception, only a console message: the page must cause none
+        self.tab.on("console", lambda m: "Content Security Policy" in m.text and self.errors.append(m.text))
         self.stack = stack
 
     def go(self, route: str) -> None:

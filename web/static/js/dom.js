@@ -14,6 +14,7 @@ export function h(spec, attrs, ...children) {
     if (k.startsWith("on")) el.addEventListener(k.slice(2), v);
     else if (k === "dataset") Object.assign(el.dataset, v);
     else if (k === "class") el.className = [el.className, v].filter(Boolean).join(" ");
+    else if (k === "style") el.style.cssText = v; // through the CSSOM: the CSP refuses style attributes
     else if (k in el && typeof v !== "string") el[k] = v;
     else el.setAttribute(k, v === true ? "" : v);
   }
