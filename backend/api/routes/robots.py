@@ -28,6 +28,17 @@ KEEPALIVE_S = 2.0
 RobotId = Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$")]
 
 
+def known_robot(request: Request, robot: RobotId) -> str:
+    """The robot, if it is one of the clinic's (``Settings.robot_ids``), else 404: the core link subscribes
+    to a robot's state on first use and keeps it, so a name that is no robot must never get that far."""
+    if robot not in request.app.state.settings.robot_ids:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, f"robot {robot!r}: not one of the clinic's robots")
+    return robot
+
+
+KnownRobot = Annotated[str, Depends(known_robot)]
+
+
 def _reader(request: Request, token: str | None) -> None:
     if not token:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated: send Authorization: Bearer <token>")
@@ -51,7 +62,7 @@ def _duration_s(request: Request, session_key: str) -> float | None:
 async def live(request: Request, robot: RobotId, token: Annotated[str | None, Depends(bearer_token)]):
     """The core's state messages (``controlcore.wire.state_message``) plus ``time_left_s``, as SSE."""
     await anyio.to_thread.run_sync(_reader, request, token)
-    feed = request.app.state.core_link.live(robot)
+    feed = request.app.state.core_link.live(known_robot(request, robot))
     durations: dict[str, float | None] = {}
 
     async def events() -> AsyncIterator[str]:
@@ -82,13 +93,13 @@ async def live(request: Request, robot: RobotId, token: Annotated[str | None, De
 
 
 @router.get("/{robot}/status")
-def robot_status(request: Request, _: ReaderUser, robot: RobotId) -> dict:
+def robot_status(request: Request, _: ReaderUser, robot: KnownRobot) -> dict:
     """The core's ``status`` reply (state, session, fault, ...); 503 when no core answers."""
     return request.app.state.core_link.command(robot, "status", timeout=1.0)
 
 
 @router.get("/{robot}/state")
-def robot_state(request: Request, _: ReaderUser, robot: RobotId) -> dict:
+def robot_state(request: Request, _: ReaderUser, robot: KnownRobot) -> dict:
     """The latest state message received from the robot's core; 503 when none arrived in the last 1 s."""
     payload, _count, age_s = request.app.state.core_link.live(robot).latest()
     if payload is None or age_s > 1.0:
