@@ -14,6 +14,7 @@ from backend.api.routes import health
 from backend.config import Settings
 from backend.core_link import CoreLink
 from backend.ingest import Ingestor
+from backend.login_throttle import LoginThrottle
 from backend.migrate import upgrade_to_head
 from backend.plot_points import PlotCache
 from backend.profile_cache import ProfileCache
@@ -73,6 +74,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.token_cache = TokenCache()
     app.state.profile_cache = ProfileCache()
     app.state.plot_cache = PlotCache()
+    app.state.login_throttle = LoginThrottle()
     errors.install(app)
     app.add_middleware(BodyGuard)
     app.add_middleware(SecurityHeaders, viewer_url=settings.viewer_url)

@@ -13,7 +13,7 @@ from backend.crud import audit
 from backend.crud.errors import Conflict, NotFound
 from backend.token_cache import Principal
 from db.base import utcnow
-from db.models import ROLES, ApiToken, User
+from db.models import ROLES, ApiToken, AuditEntry, User
 
 FIELDS = ("name", "role", "active")  # what the audit keeps (never the hash)
 
@@ -82,6 +82,24 @@ def login(session: Session, name: str, password: str, ttl_s: int) -> tuple[str, 
     audit.record(session, user, "login", "user", user.id, None, None)
     session.commit()
     return token, row
+
+
+def record_failed_login(session: Session, name: str, client: str, reason: str) -> None:
+    """Audit a refused login as ``login_failed`` (actor: the name tried, cut to 64 characters; the account's
+    id when one has that name), with the client's address and ``reason`` (credentials or throttled)."""
+    user_id = session.scalar(select(User.id).where(User.name == name))
+    session.add(
+        AuditEntry(
+            user_id=user_id,
+            actor=name[:64],
+            action="login_failed",
+            entity="user",
+            entity_id=user_id,
+            before=None,
+            after={"client": client, "reason": reason},
+        )
+    )
+    session.commit()
 
 
 def logout(session: Session, user: User, token: str) -> None:

@@ -339,3 +339,56 @@ def test_unknown_robots_are_404_and_leave_nothing_behind(api):
     # the clinic's own robots are still served (no core here: 503 naming it)
     assert c.get("/robots/genu2/state").status_code == 503
     assert httpx.get(f"{api.url}/api/v1/robots/nope/live").status_code == 401  # no token: no answer about names
+
+
+# ---------------------------------------------------------------- password guessing
+
+
+def from_address(api: Api, address: str) -> httpx.Client:
+    """A client whose connections come from ``address`` (another host of the clinic's network)."""
+    return httpx.Client(base_url=api.url, transport=httpx.HTTPTransport(local_address=address), timeout=30)
+
+
+def test_password_guessing_is_throttled_per_account_and_per_client_and_audited(api):
+    name = "guessed"
+    api.admin.post("/users", json={"name": name, "role": "viewer", "password": PASSWORD}).raise_for_status()
+    with from_address(api, "127.0.0.2") as attacker:
+        codes, retry_after = [], []
+        for i in range(200):
+            r = attacker.post("/api/v1/auth/login", data={"username": name, "password": f"guess-{i}"})
+            codes.append(r.status_code)
+            if r.status_code == 429:
+                retry_after.append(int(r.headers["retry-after"]))
+        print(f"\n200 guesses: {codes.count(401)} x 401, {codes.count(429)} x 429, Retry-After {max(retry_after)} s")
+        assert codes[:5] == [401] * 5 and codes[5:] == [429] * 195
+        assert 50 <= min(retry_after) and max(retry_after) <= 60
+        # the right password too waits for the window: the guesser learns nothing from trying it
+        assert attacker.post("/api/v1/auth/login", data={"username": name, "password": PASSWORD}).status_code == 429
+        # per client: another account from the same address is refused as well
+        r = attacker.post("/api/v1/auth/login", data={"username": "root", "password": ADMIN_PASSWORD})
+        assert r.status_code == 429 and "try again in" in r.json()["detail"]
+    # per account: the account is refused from another address too, while others log in as usual
+    with from_address(api, "127.0.0.3") as other:
+        assert other.post("/api/v1/auth/login", data={"username": name, "password": PASSWORD}).status_code == 429
+        assert other.post("/api/v1/auth/login", data={"username": "root", "password": ADMIN_PASSWORD}).status_code == 200
+    audit = api.admin.get("/audit", params={"entity": "user", "limit": 500}).json()["data"]
+    failed = [e for e in audit if e["action"] == "login_failed" and e["actor"] == name]
+    assert len(failed) == 202, len(failed)
+    reasons = [e["after"]["reason"] for e in reversed(failed)]
+    assert reasons[:5] == ["credentials"] * 5 and set(reasons[5:]) == {"throttled"}
+    assert {e["after"]["client"] for e in failed} == {"127.0.0.2", "127.0.0.3"}
+
+
+def test_the_back_off_grows_with_the_failures(api):
+    from backend.login_throttle import WINDOWS, LoginThrottle
+
+    t = LoginThrottle()
+    waits = []
+    for _ in range(20):
+        t.failed("ana", "10.0.0.9")
+        waits.append(t.retry_after_s("ana", "10.0.0.9"))
+    assert [str(w) for w in WINDOWS] == ["5 per 1 minute", "10 per 10 minute", "20 per 1 hour"]
+    assert waits[3] is None and 55 <= waits[4] <= 60  # the 5th failure: a minute
+    assert 590 <= waits[9] <= 600 and 3590 <= waits[19] <= 3600  # the 10th: 10 minutes; the 20th: an hour
+    t.succeeded("ana")
+    assert t.retry_after_s("ana", "10.0.0.10") is None and t.retry_after_s("bob", "10.0.0.9") is not None

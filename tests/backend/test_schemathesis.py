@@ -70,10 +70,12 @@ class Accounts:
 
     def token_for(self, case) -> str:
         if case.operation.label == "POST /api/v1/auth/logout":
-            r = httpx.post(
-                f"{self.server.url}/api/v1/auth/login",
-                data={"username": self.therapist_name, "password": "secret-pass"},
-            )
+            # from an address of its own: the fuzzer's failed logins from 127.0.0.1 get that address throttled
+            with httpx.Client(transport=httpx.HTTPTransport(local_address="127.0.0.9")) as c:
+                r = c.post(
+                    f"{self.server.url}/api/v1/auth/login",
+                    data={"username": self.therapist_name, "password": "secret-pass"},
+                )
             return r.json()["access_token"]
         return self.admin if ADMIN_PATHS.match(case.operation.path) else self.therapist
 
