@@ -48,16 +48,28 @@ def create_user(session: Session, actor: User | None, name: str, role: str, pass
     return user
 
 
-def update_user(session: Session, actor: User, user_id: int, changes: dict) -> User:
-    """Change role, active and/or password; deactivating an account also revokes its tokens."""
+def update_user(session: Session, actor: User, user_id: int, changes: dict, actor_token: str | None = None) -> User:
+    """Change role, active and/or password. A new password, a new role or a deactivation revokes the
+    account's tokens at once, but for ``actor_token`` (the digest of the token making the change) when the
+    actor changes its own account. Conflict when it would leave no active admin."""
     user = get_user(session, user_id)
     before = audit.snapshot(user, FIELDS)
+    stays_admin = changes.get("role", user.role) == "admin" and changes.get("active", user.active)
+    if user.role == "admin" and user.active and not stays_admin:
+        others = select(User.id).where(User.role == "admin", User.active.is_(True), User.id != user.id)
+        if not session.scalars(others.with_for_update()).first():
+            field = "active" if changes.get("active") is False else "role"
+            raise Conflict(field, "the last active admin cannot be demoted or deactivated")
+    revoke = "password" in changes or changes.get("role", user.role) != user.role or changes.get("active") is False
     if "password" in changes:
         user.password_hash = security.hash_password(changes.pop("password"))
     for k, v in changes.items():
         setattr(user, k, v)
-    if changes.get("active") is False:
-        session.execute(delete(ApiToken).where(ApiToken.user_id == user.id))
+    if revoke:
+        tokens = delete(ApiToken).where(ApiToken.user_id == user.id)
+        if actor_token is not None and actor.id == user.id:
+            tokens = tokens.where(ApiToken.token_hash != actor_token)
+        session.execute(tokens)
     audit.record(session, actor, "update", "user", user.id, before, audit.snapshot(user, FIELDS))
     session.commit()
     return user

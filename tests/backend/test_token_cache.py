@@ -88,14 +88,14 @@ def _cached(c: httpx.Client) -> dict:
 
 def _account(admin: httpx.Client, role: str) -> tuple[str, int]:
     name = unique(f"cache-{role}")
-    r = admin.post("/users", json={"name": name, "role": role, "password": "long-enough"})
+    r = admin.post("/users", json={"name": name, "role": role, "password": "long-enough-pass"})
     assert r.status_code == 201, r.text
     return name, r.json()["id"]
 
 
 def test_logout_revokes_a_cached_token_at_once(server, admin):
     name, _ = _account(admin, "viewer")
-    with client_for(server, name, "long-enough") as c:
+    with client_for(server, name, "long-enough-pass") as c:
         me = _cached(c)
         assert me["name"] == name and me["role"] == "viewer" and me["active"] is True and me["created_at"]
         assert c.post("/auth/logout").status_code == 204
@@ -105,12 +105,14 @@ def test_logout_revokes_a_cached_token_at_once(server, admin):
 
 def test_account_changes_through_the_api_apply_at_once(server, admin):
     name, user_id = _account(admin, "viewer")
-    with client_for(server, name, "long-enough") as c:
+    with client_for(server, name, "long-enough-pass") as c:
         _cached(c)
         body = {"code": unique("TC-"), "name": "Ana", "date_of_birth": "1961-04-30", "side": "left"}
         assert c.post("/patients", json=body).status_code == 403
         assert admin.patch(f"/users/{user_id}", json={"role": "therapist"}).status_code == 200
-        assert c.get("/auth/me").json()["role"] == "therapist"
+        assert c.get("/auth/me").status_code == 401  # a new role ends the account's tokens
+    with client_for(server, name, "long-enough-pass") as c:
+        assert _cached(c)["role"] == "therapist"
         r = c.post("/patients", json=body)  # the new role, and the audit names the cached account
         assert r.status_code == 201, r.text
         entry = admin.get("/audit", params={"entity": "patient", "entity_id": r.json()["id"]}).json()["data"][0]
@@ -121,7 +123,7 @@ def test_account_changes_through_the_api_apply_at_once(server, admin):
 
 def test_a_token_deleted_by_another_session_stops_working_within_the_ttl(server, admin, server_db):
     name, _ = _account(admin, "viewer")
-    with client_for(server, name, "long-enough") as c:
+    with client_for(server, name, "long-enough-pass") as c:
         _cached(c)
         token = c.headers["Authorization"].removeprefix("Bearer ")
         with server_db() as db:  # as `genu admin` or any other process would

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, Query, Request, status
+from fastapi import APIRouter, Depends, Query, Request, status
 
+from backend import security
 from backend.crud import users as crud
-from backend.deps import AdminUser, SessionDep
+from backend.deps import AdminUser, SessionDep, bearer_token
 from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.users import UserCreate, UserPublic, UsersPublic, UserUpdate
 
@@ -37,10 +38,20 @@ def get_user(session: SessionDep, _: AdminUser, user_id: Id) -> UserPublic:
 
 
 @router.patch("/{user_id}")
-def update_user(request: Request, session: SessionDep, admin: AdminUser, user_id: Id, body: UserUpdate) -> UserPublic:
-    """Role, active flag and/or password; deactivation revokes the account's tokens."""
+def update_user(
+    request: Request,
+    session: SessionDep,
+    admin: AdminUser,
+    user_id: Id,
+    body: UserUpdate,
+    token: Annotated[str, Depends(bearer_token)],
+) -> UserPublic:
+    """Role, active flag and/or password. A new password or role, or a deactivation, ends the account's
+    tokens at once (but the one sending this, when an admin changes its own account). 409 when it would
+    leave no active admin."""
     changes = body.model_dump(exclude_unset=True)
     try:
-        return UserPublic.model_validate(crud.update_user(session, admin, user_id, changes))
+        digest = security.token_digest(token)
+        return UserPublic.model_validate(crud.update_user(session, admin, user_id, changes, digest))
     finally:  # the account's cached tokens: the next request sees the new role, or the revocation
         request.app.state.token_cache.forget_user(user_id)
