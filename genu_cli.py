@@ -499,7 +499,7 @@ def cmd_admin_create_user(args: argparse.Namespace) -> int:
 
     from backend.crud.errors import Conflict
     from backend.crud.users import create_user
-    from backend.security import MIN_PASSWORD_LENGTH
+    from backend.password_policy import problem
     from db.engine import make_engine, make_sessionmaker
     from db.models import ROLES
 
@@ -510,8 +510,8 @@ def cmd_admin_create_user(args: argparse.Namespace) -> int:
     password = _read_password(args.password_stdin)
     if not password:
         raise UsageError("the password must not be empty")
-    if len(password) < MIN_PASSWORD_LENGTH:
-        raise UsageError(f"the password must have at least {MIN_PASSWORD_LENGTH} characters")
+    if broken := problem(password):
+        raise UsageError(f"the password {broken}")
     settings = _backend_settings()
     _migrate(settings.database_url)
     engine = make_engine(settings.database_url)

@@ -14,9 +14,6 @@ import secrets
 from argon2 import PasswordHasher
 from argon2.exceptions import InvalidHashError, VerificationError
 
-MIN_PASSWORD_LENGTH = 8
-"""Shortest accepted password, in characters (API and CLI alike)."""
-
 _hasher = PasswordHasher()
 _DUMMY_HASH = _hasher.hash("genu-dummy-password")
 

@@ -7,12 +7,20 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+from backend import password_policy
+from backend.password_policy import MAX_LENGTH, MIN_LENGTH
 from backend.schemas.common import not_null
-from backend.security import MIN_PASSWORD_LENGTH
 
 Role = Literal["admin", "therapist", "viewer"]
 UserName = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._@-]+$")
-Password = Field(min_length=MIN_PASSWORD_LENGTH, max_length=256)
+_POLICY = f"at least {MIN_LENGTH} characters, two kinds or more, no control character, not a common password"
+Password = Field(max_length=MAX_LENGTH, description=_POLICY)  # the policy's rules in its order, length too
+
+
+def _check_password(v: str | None) -> str | None:
+    if v is not None and (problem := password_policy.problem(v)):
+        raise ValueError(problem)
+    return v
 
 
 class UserCreate(BaseModel):
@@ -20,18 +28,28 @@ class UserCreate(BaseModel):
     role: Role
     password: str = Password
 
+    @field_validator("password")
+    @classmethod
+    def _policy(cls, v: str) -> str:
+        return _check_password(v)
+
 
 class UserUpdate(BaseModel):
     """Only the fields sent are changed."""
 
     role: Role | None = None
     active: bool | None = None
-    password: str | None = Field(default=None, min_length=MIN_PASSWORD_LENGTH, max_length=256)
+    password: str | None = Field(default=None, max_length=MAX_LENGTH, description=_POLICY)
 
     @field_validator("role", "active", "password")
     @classmethod
     def _not_null(cls, v, info):
         return not_null(v, info.field_name)
+
+    @field_validator("password")
+    @classmethod
+    def _policy(cls, v: str | None) -> str | None:
+        return _check_password(v)
 
 
 class UserPublic(BaseModel):

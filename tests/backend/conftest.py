@@ -142,9 +142,9 @@ def admin(server) -> Iterator[httpx.Client]:
 
 def _account(server, admin: httpx.Client, role: str) -> Iterator[httpx.Client]:
     name = unique(role)
-    r = admin.post("/users", json={"name": name, "role": role, "password": "secret-pass"})
+    r = admin.post("/users", json={"name": name, "role": role, "password": "secret-pass-word"})
     assert r.status_code == 201, r.text
-    with client_for(server, name, "secret-pass") as c:
+    with client_for(server, name, "secret-pass-word") as c:
         yield c
 
 

@@ -48,21 +48,21 @@ def test_wrong_role_is_403(viewer, therapist):
 
 def test_admin_creates_and_updates_users(server, admin):
     name = unique("maria")
-    r = admin.post("/users", json={"name": name, "role": "therapist", "password": "long-enough"})
+    r = admin.post("/users", json={"name": name, "role": "therapist", "password": "long-enough-pass"})
     assert r.status_code == 201
     user = r.json()
     assert user["role"] == "therapist" and user["active"] and "password_hash" not in user
     assert admin.get(f"/users/{user['id']}").json()["name"] == name
-    dup = admin.post("/users", json={"name": name, "role": "viewer", "password": "long-enough"})
+    dup = admin.post("/users", json={"name": name, "role": "viewer", "password": "long-enough-pass"})
     assert dup.status_code == 409 and dup.json() == {"detail": "name: already used by another user"}
-    bad = admin.post("/users", json={"name": unique("x"), "role": "root", "password": "long-enough"})
+    bad = admin.post("/users", json={"name": unique("x"), "role": "root", "password": "long-enough-pass"})
     assert bad.status_code == 422 and bad.json()["detail"][0]["msg"].startswith("role:")
-    with client_for(server, name, "long-enough") as c:
+    with client_for(server, name, "long-enough-pass") as c:
         assert c.get("/auth/me").json()["name"] == name
         off = admin.patch(f"/users/{user['id']}", json={"active": False})
         assert off.status_code == 200 and off.json()["active"] is False
         assert c.get("/auth/me").status_code == 401  # tokens revoked
-    assert login(server, name, "long-enough").status_code == 401
+    assert login(server, name, "long-enough-pass").status_code == 401
     assert admin.get("/users/999999").json() == {"detail": "user 999999: not found"}
 
 
@@ -161,10 +161,10 @@ def test_rejected_writes_leave_no_audit_entry(admin, therapist):
 
 def test_logout_revokes_only_the_token_sent(server, admin):
     name = unique("leaving")
-    r = admin.post("/users", json={"name": name, "role": "viewer", "password": "long-enough"})
+    r = admin.post("/users", json={"name": name, "role": "viewer", "password": "long-enough-pass"})
     assert r.status_code == 201, r.text
     user_id = r.json()["id"]
-    with client_for(server, name, "long-enough") as c, client_for(server, name, "long-enough") as other:
+    with client_for(server, name, "long-enough-pass") as c, client_for(server, name, "long-enough-pass") as other:
         assert c.get("/auth/me").status_code == 200
         r = c.post("/auth/logout")
         assert r.status_code == 204 and r.content == b""

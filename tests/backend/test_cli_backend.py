@@ -41,34 +41,44 @@ def assert_usage_error(res: subprocess.CompletedProcess[str], *fragments: str) -
 
 def test_create_user_then_duplicate_and_bad_input(tmp_path, database_url):
     env = environ(tmp_path, database_url)
-    ok = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-1\n")
+    ok = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-0001\n")
     assert ok.returncode == 0, ok.stderr
     assert "created admin 'ana'" in ok.stdout
-    dup = genu("admin", "create-user", "ana", "--role", "viewer", "--password-stdin", env=env, stdin="pass-word-2\n")
+    dup = genu("admin", "create-user", "ana", "--role", "viewer", "--password-stdin", env=env, stdin="pass-word-0002\n")
     assert_usage_error(dup, "a user named 'ana' already exists")
-    role = genu("admin", "create-user", "bob", "--role", "root", "--password-stdin", env=env, stdin="pass-word-2\n")
+    role = genu("admin", "create-user", "bob", "--role", "root", "--password-stdin", env=env, stdin="pass-word-0002\n")
     assert_usage_error(role, "--role must be one of admin, therapist, viewer")
     empty = genu("admin", "create-user", "bob", "--role", "viewer", "--password-stdin", env=env, stdin="\n")
     assert_usage_error(empty, "the password must not be empty")
     short = genu("admin", "create-user", "bob", "--role", "viewer", "--password-stdin", env=env, stdin="abc\n")
-    assert_usage_error(short, "at least 8 characters")
-    name = genu("admin", "create-user", "b b", "--role", "viewer", "--password-stdin", env=env, stdin="pass-word-2\n")
+    assert_usage_error(short, "the password must have at least 12 characters")
+    for weak, rule in (
+        ("12345678\n", "must have at least 12 characters"),
+        (" " * 12 + "\n", "must mix two kinds of character"),
+        ("\x00" * 8 + "\n", "must not contain control characters"),
+        ("Password1234!\n", "is too common"),
+    ):
+        res = genu("admin", "create-user", "bob", "--role", "viewer", "--password-stdin", env=env, stdin=weak)
+        assert_usage_error(res, f"the password {rule}")
+    name = genu(
+        "admin", "create-user", "b b", "--role", "viewer", "--password-stdin", env=env, stdin="pass-word-0002\n"
+    )
     assert_usage_error(name, "NAME must be")
 
 
 def test_default_database_is_sqlite_in_the_data_directory(tmp_path):
     env = environ(tmp_path, None)
-    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-1\n")
+    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-0001\n")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "xdg" / "genu" / "genu.db").is_file()
 
 
 def test_bad_database_url_and_port_are_usage_errors(tmp_path):
     env = environ(tmp_path, "mysql://x@localhost/db")
-    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-1\n")
+    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-0001\n")
     assert_usage_error(res, "GENU_DATABASE_URL: must start with sqlite://")
     env = environ(tmp_path, "postgresql://nobody:secret@127.0.0.1:1/none")
-    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-1\n")
+    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-0001\n")
     assert_usage_error(res, "cannot open the database")
     assert "secret" not in res.stderr
     assert_usage_error(genu("api", "--port", "0", env=environ(tmp_path, None)), "--port must be between 1 and 65535")
@@ -82,7 +92,7 @@ def _free_port() -> int:
 
 def test_api_serves_and_the_cli_account_logs_in(tmp_path):
     env = environ(tmp_path, f"sqlite:///{tmp_path / 'clinic.db'}")
-    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-1\n")
+    res = genu("admin", "create-user", "ana", "--role", "admin", "--password-stdin", env=env, stdin="pass-word-0001\n")
     assert res.returncode == 0, res.stderr
     port = _free_port()
     proc = subprocess.Popen(
@@ -100,7 +110,7 @@ def test_api_serves_and_the_cli_account_logs_in(tmp_path):
                 pass
             assert time.monotonic() < deadline, "genu api did not start"
             time.sleep(0.05)
-        r = httpx.post(f"{base}/api/v1/auth/login", data={"username": "ana", "password": "pass-word-1"})
+        r = httpx.post(f"{base}/api/v1/auth/login", data={"username": "ana", "password": "pass-word-0001"})
         assert r.status_code == 200
         me = httpx.get(f"{base}/api/v1/auth/me", headers={"Authorization": f"Bearer {r.json()['access_token']}"})
         assert me.json()["role"] == "admin"

@@ -370,7 +370,9 @@ def test_password_guessing_is_throttled_per_account_and_per_client_and_audited(a
     # per account: the account is refused from another address too, while others log in as usual
     with from_address(api, "127.0.0.3") as other:
         assert other.post("/api/v1/auth/login", data={"username": name, "password": PASSWORD}).status_code == 429
-        assert other.post("/api/v1/auth/login", data={"username": "root", "password": ADMIN_PASSWORD}).status_code == 200
+        assert (
+            other.post("/api/v1/auth/login", data={"username": "root", "password": ADMIN_PASSWORD}).status_code == 200
+        )
     audit = api.admin.get("/audit", params={"entity": "user", "limit": 500}).json()["data"]
     failed = [e for e in audit if e["action"] == "login_failed" and e["actor"] == name]
     assert len(failed) == 202, len(failed)
@@ -392,3 +394,88 @@ def test_the_back_off_grows_with_the_failures(api):
     assert 590 <= waits[9] <= 600 and 3590 <= waits[19] <= 3600  # the 10th: 10 minutes; the 20th: an hour
     t.succeeded("ana")
     assert t.retry_after_s("ana", "10.0.0.10") is None and t.retry_after_s("bob", "10.0.0.9") is not None
+
+
+# ---------------------------------------------------------------- tokens after an account change
+
+
+def test_a_new_password_or_role_ends_the_accounts_other_tokens_at_once(api):
+    name = "changed"
+    r = api.admin.post("/users", json={"name": name, "role": "therapist", "password": PASSWORD})
+    uid = r.json()["id"]
+    first, second = api.client(name, PASSWORD), api.client(name, PASSWORD)
+    assert first.get("/auth/me").status_code == 200 and second.get("/auth/me").status_code == 200  # both cached
+    new_password = "another-pass-word"
+    assert api.admin.patch(f"/users/{uid}", json={"password": new_password}).status_code == 200
+    assert first.get("/auth/me").status_code == 401 and second.get("/auth/me").status_code == 401
+    third = api.client(name, new_password)
+    assert third.get("/auth/me").json()["role"] == "therapist"
+    assert api.admin.patch(f"/users/{uid}", json={"role": "viewer"}).status_code == 200
+    assert third.get("/auth/me").status_code == 401
+    # an unchanged role (or the active flag set to true) ends nothing
+    fourth = api.client(name, new_password)
+    assert api.admin.patch(f"/users/{uid}", json={"role": "viewer", "active": True}).status_code == 200
+    assert fourth.get("/auth/me").json()["role"] == "viewer"
+
+
+def test_an_admin_changing_its_own_password_keeps_the_token_it_used(api):
+    admin2 = api.account("admin")
+    me = admin2.get("/auth/me").json()
+    other = api.client(me["name"], PASSWORD)
+    assert admin2.patch(f"/users/{me['id']}", json={"password": "a-new-admin-pass"}).status_code == 200
+    assert admin2.get("/auth/me").status_code == 200 and other.get("/auth/me").status_code == 401
+
+
+# ---------------------------------------------------------------- the last admin
+
+
+def test_the_last_active_admin_cannot_be_demoted_or_deactivated(api, tmp_path):
+    from tests.backend.conftest import LiveServer
+
+    url = f"sqlite:///{tmp_path / 'one-admin.db'}"
+    with LiveServer(url) as server:
+        create_account(url, "only", "admin", ADMIN_PASSWORD)
+        r = httpx.post(f"{server.url}/api/v1/auth/login", data={"username": "only", "password": ADMIN_PASSWORD})
+        h = {"Authorization": f"Bearer {r.json()['access_token']}"}
+        with httpx.Client(base_url=f"{server.url}/api/v1", headers=h) as admin:
+            uid = admin.get("/auth/me").json()["id"]
+            for change, field in (({"role": "viewer"}, "role"), ({"active": False}, "active")):
+                r = admin.patch(f"/users/{uid}", json=change)
+                assert r.status_code == 409 and r.json()["detail"].startswith(f"{field}: the last active admin"), r.text
+            assert admin.get("/auth/me").json()["role"] == "admin"
+            # with a second active admin, the first may step down
+            r = admin.post("/users", json={"name": "second", "role": "admin", "password": PASSWORD})
+            assert r.status_code == 201, r.text
+            assert admin.patch(f"/users/{uid}", json={"role": "viewer"}).status_code == 200
+
+
+# ---------------------------------------------------------------- password policy
+
+
+@pytest.mark.parametrize(
+    ("password", "rule"),
+    [
+        ("12345678", "at least 12 characters"),
+        (" " * 8, "at least 12 characters"),
+        ("\x00" * 8, "must not contain control characters"),
+        ("\x00" * 12, "must not contain control characters"),
+        ("tab\tin-the-middle", "must not contain control characters"),
+        (" " * 12, "must mix two kinds of character"),
+        ("123456789012", "must mix two kinds of character"),
+        ("qwertyuiopasdf", "must mix two kinds of character"),
+        ("1qaz2wsx3edc", "is too common"),
+        ("Password1234!", "is too common"),
+    ],
+)
+def test_a_weak_password_is_refused_naming_the_rule(api, password, rule):
+    r = api.admin.post("/users", json={"name": "weak", "role": "viewer", "password": password})
+    assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("password: "), r.text
+    assert rule in r.json()["detail"][0]["msg"], r.text
+    uid = api.viewer.get("/auth/me").json()["id"]
+    r = api.admin.patch(f"/users/{uid}", json={"password": password})
+    assert r.status_code == 422 and rule in r.text, r.text
+
+
+def test_a_good_password_is_accepted(api):
+    r = api.admin.post("/users", json={"name": "strong", "role": "viewer", "password": "knee-bends-at-9"})
+    assert r.status_code == 201, r.text

@@ -74,7 +74,7 @@ class Accounts:
             with httpx.Client(transport=httpx.HTTPTransport(local_address="127.0.0.9")) as c:
                 r = c.post(
                     f"{self.server.url}/api/v1/auth/login",
-                    data={"username": self.therapist_name, "password": "secret-pass"},
+                    data={"username": self.therapist_name, "password": "secret-pass-word"},
                 )
             return r.json()["access_token"]
         return self.admin if ADMIN_PATHS.match(case.operation.path) else self.therapist
@@ -87,11 +87,11 @@ def accounts(server, admin, server_db) -> Iterator[Accounts]:
     from db.models import Session
 
     name = unique("fuzz-therapist")
-    r = admin.post("/users", json={"name": name, "role": "therapist", "password": "secret-pass"})
+    r = admin.post("/users", json={"name": name, "role": "therapist", "password": "secret-pass-word"})
     assert r.status_code == 201, r.text
-    spare = admin.post("/users", json={"name": unique("fuzz-target"), "role": "viewer", "password": "secret-pass"})
+    spare = admin.post("/users", json={"name": unique("fuzz-target"), "role": "viewer", "password": "secret-pass-word"})
     assert spare.status_code == 201, spare.text
-    with client_for(server, name, "secret-pass") as therapist:
+    with client_for(server, name, "secret-pass-word") as therapist:
         patient = new_patient(therapist)
         profile = therapist.post("/profiles", data={"name": unique("fuzz-")}, files={"position": ("p", POSE * 11)})
         assert profile.status_code == 201, profile.text

@@ -70,7 +70,7 @@ class Clinic:
         self.backend = Backend(tmp, database_url, core.port)
         try:
             self.backend.start()
-            create_account(database_url, "thera", "therapist", "secret-pass")
+            create_account(database_url, "thera", "therapist", "secret-pass-word")
             self.client = self.login()
         except BaseException:
             self.backend.stop()
@@ -78,7 +78,9 @@ class Clinic:
 
     def login(self) -> httpx.Client:
         r = httpx.post(
-            f"{self.backend.url}/api/v1/auth/login", data={"username": "thera", "password": "secret-pass"}, timeout=10
+            f"{self.backend.url}/api/v1/auth/login",
+            data={"username": "thera", "password": "secret-pass-word"},
+            timeout=10,
         )
         assert r.status_code == 200, r.text
         token = r.json()["access_token"]

@@ -103,9 +103,9 @@ class Stack:
             self.backend.start()
             create_account(database_url, "root", "admin", "root-password")
             self.admin = self.client("root", "root-password")
-            r = self.admin.post("/users", json={"name": "thera", "role": "therapist", "password": "secret-pass"})
+            r = self.admin.post("/users", json={"name": "thera", "role": "therapist", "password": "secret-pass-word"})
             assert r.status_code == 201, r.text
-            self.therapist = self.client("thera", "secret-pass")
+            self.therapist = self.client("thera", "secret-pass-word")
         except BaseException:  # nothing left running when the stack cannot start
             self.backend.stop()
             self.core.close()
@@ -125,7 +125,7 @@ class Stack:
         for c in (self.admin, self.therapist):
             c.close()
         self.admin = self.client("root", "root-password")
-        self.therapist = self.client("thera", "secret-pass")
+        self.therapist = self.client("thera", "secret-pass-word")
 
     def schedule(self, rows: np.ndarray, robot: str = ROBOT, params: dict | None = None) -> dict:
         t = self.therapist
