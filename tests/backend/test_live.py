@@ -183,3 +183,36 @@ def test_rehearsal_bad_input_and_roles(stack, tmp_path):
     assert r.status_code == 404 and "999999" in r.json()["detail"]
     r = stack.admin.post(f"/profiles/{pid}/rehearsals", json={})
     assert r.status_code == 403
+
+
+@pytest.mark.parametrize("revoke", ["logout", "password change"])
+def test_the_live_stream_ends_within_1_s_of_its_tokens_revocation(stack, revoke):
+    viewer = f"live-{revoke.split()[0]}"
+    r = stack.admin.post("/users", json={"name": viewer, "role": "viewer", "password": "secret-pass-word"})
+    assert r.status_code == 201, r.text
+    c = stack.client(viewer, "secret-pass-word")
+    before = after = 0
+    revoked_at = ended_at = None
+    with c.stream("GET", f"/robots/{ROBOT}/live", timeout=10.0) as s:
+        assert s.status_code == 200
+        for line in s.iter_lines():
+            if not line.startswith("data: "):
+                continue
+            if revoked_at is None:
+                before += 1
+                if before == 10:
+                    if revoke == "logout":
+                        with httpx.Client(base_url=c.base_url, headers=c.headers) as other:
+                            assert other.post("/auth/logout").status_code == 204
+                    else:
+                        body = {"password": "another-pass-word"}
+                        assert stack.admin.patch(f"/users/{r.json()['id']}", json=body).status_code == 200
+                    revoked_at = time.monotonic()
+            else:
+                after += 1
+                assert time.monotonic() - revoked_at < 3.0, "the stream outlived its token"
+        ended_at = time.monotonic()
+    print(f"\nlive stream after {revoke}: {after} messages, closed {ended_at - revoked_at:.2f} s after")
+    assert revoked_at is not None and ended_at - revoked_at < 1.0
+    assert after <= 30  # 25 a second: at most about a second's worth
+    c.close()

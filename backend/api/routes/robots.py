@@ -1,13 +1,15 @@
 """Robots: the live state stream of a robot's core for the dashboard, and its status.
 
 The stream is Server-Sent Events (one ``data: <state message JSON>`` per event, at most LIVE_RATE_HZ,
-a ``: keepalive`` comment every KEEPALIVE_S while the core is silent). The token is checked once, with
-a short-lived database session, so an open stream holds no database connection.
+a ``: keepalive`` comment every KEEPALIVE_S while the core is silent). The token is checked at the start
+and again every TOKEN_RECHECK_S, each time with a short-lived database session, so an open stream holds
+no database connection and ends within TOKEN_RECHECK_S (plus one period) of the token's revocation.
 """
 
 from __future__ import annotations
 
 import json
+import time
 from collections.abc import AsyncIterator
 from typing import Annotated
 
@@ -16,8 +18,9 @@ from fastapi import APIRouter, Depends, HTTPException, Path, Request, status
 from fastapi.responses import StreamingResponse
 from sqlalchemy import select
 
-from backend.crud.users import user_for_token
+from backend.crud.users import account_for_digest, user_for_token
 from backend.deps import ReaderUser, bearer_token
+from backend.security import token_digest
 from controlcore import wire
 from db.models import Schedule, Session
 
@@ -25,6 +28,9 @@ router = APIRouter(prefix="/robots", tags=["robots"])
 
 LIVE_RATE_HZ = 25.0
 KEEPALIVE_S = 2.0
+TOKEN_RECHECK_S = 0.5
+"""How often an open stream checks its token again, in the database (not the token cache, which trusts an
+entry for 5 s): a logout, a revocation or a deactivation, by the API or ``genu admin``, ends it within that."""
 RobotId = Annotated[str, Path(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$")]
 
 
@@ -48,6 +54,11 @@ def _reader(request: Request, token: str | None) -> None:
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "token: invalid or expired, log in again")
 
 
+def _token_valid(request: Request, digest: str) -> bool:
+    with request.app.state.sessionmaker() as db:
+        return account_for_digest(db, digest) is not None
+
+
 def _duration_s(request: Request, session_key: str) -> float | None:
     """The session's planned duration (its schedule's, speed scaling included), None if unknown."""
     with request.app.state.sessionmaker() as db:
@@ -65,11 +76,18 @@ async def live(request: Request, robot: RobotId, token: Annotated[str | None, De
     feed = request.app.state.core_link.live(known_robot(request, robot))
     durations: dict[str, float | None] = {}
 
+    digest = token_digest(token)  # set: _reader refused a request without one
+
     async def events() -> AsyncIterator[str]:
         last = 0
         quiet_s = 0.0
         period = 1.0 / LIVE_RATE_HZ
+        checked_at = time.monotonic()
         while not await request.is_disconnected():
+            if time.monotonic() - checked_at >= TOKEN_RECHECK_S:
+                checked_at = time.monotonic()
+                if not await anyio.to_thread.run_sync(_token_valid, request, digest):
+                    return  # the token was revoked: the stream ends
             payload, count, _ = feed.latest()
             if payload is not None and count != last:
                 last, quiet_s = count, 0.0
