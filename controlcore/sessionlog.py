@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
+from controlcore import private_files
 from controlcore.wire import LOG_COLUMNS
 
 __all__ = ["FLUSH_EVERY_S", "LogContent", "SessionLog", "check_session_id", "log_path", "read_log"]
@@ -44,8 +45,8 @@ class SessionLog:
     def __init__(self, log_dir: Path, session: str, robot: str, dt_s: float, now_s: float) -> None:
         self.session = session
         self.path = log_path(log_dir, session)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = self.path.open("x", encoding="utf-8", newline="\n")  # never overwrite a session's log
+        private_files.make_dirs(self.path.parent)  # 700: the logs are patients' data
+        self._f = private_files.create_text(self.path)  # 600; never overwrite a session's log
         started = datetime.now(UTC).isoformat(timespec="milliseconds")
         try:
             self._f.write(f"# genu session log v1 session={session} robot={robot} dt_s={dt_s:g} started={started}\n")

@@ -10,6 +10,8 @@ from typing import Any
 from sqlalchemy import Engine, create_engine, event, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from controlcore import private_files
+
 SQLITE_BUSY_TIMEOUT_S = 30.0
 SQLITE_MMAP_BYTES = 256 * 1024 * 1024
 """How much of a SQLite file is read through a memory map (shared by every connection) rather than copied
@@ -30,14 +32,17 @@ def _sqlite_on_connect(dbapi_connection: Any, _record: Any) -> None:
 
 
 def make_engine(url: str, pool_size: int = POOL_SIZE, max_overflow: int = MAX_OVERFLOW) -> Engine:
-    """An engine for ``url``; for a SQLite file, its folder is created if missing. ``pool_size`` and
+    """An engine for ``url``; for a SQLite file, its folder is created if missing (700) and the file is made
+    600 (``controlcore.private_files``). ``pool_size`` and
     ``max_overflow`` size the connection pool (not for an in-memory SQLite database, which has none)."""
     parsed = make_url(url)
     pool = {"pool_size": pool_size, "max_overflow": max_overflow}
     if parsed.get_backend_name() == "sqlite":
         connect_args = {"check_same_thread": False, "timeout": SQLITE_BUSY_TIMEOUT_S}
         if parsed.database and parsed.database != ":memory:":
-            Path(parsed.database).expanduser().parent.mkdir(parents=True, exist_ok=True)
+            path = Path(parsed.database).expanduser()
+            private_files.make_dirs(path.parent)
+            private_files.touch(path)  # 600 before SQLite writes (its journal and WAL files take its mode)
         else:
             pool = {}
         engine = create_engine(url, connect_args=connect_args, **pool)

@@ -479,3 +479,7 @@ def test_a_weak_password_is_refused_naming_the_rule(api, password, rule):
 def test_a_good_password_is_accepted(api):
     r = api.admin.post("/users", json={"name": "strong", "role": "viewer", "password": "knee-bends-at-9"})
     assert r.status_code == 201, r.text
+
+
+def test_the_running_apis_database_file_is_600(api):
+    assert (api.tmp / "genu.db").stat().st_mode & 0o777 == 0o600
