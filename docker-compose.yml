@@ -1,6 +1,7 @@
 # The clinic on one host: PostgreSQL, a Zenoh router, the API, one control core per robot and the live 3D view.
 # Every Zenoh session is a client of the router (no multicast across Docker networks). Configured by environment
-# only: each ${VAR:-default} below, from the shell or a .env file beside this one; the defaults run as is.
+# only: each ${VAR:-default} below, from the shell or a .env file beside this one; the defaults run as is, but
+# POSTGRES_PASSWORD has none: compose refuses to start without it (the database holds the patients' records).
 # tests/test_deploy.py checks this file; tests/test_topology.py runs the same topology without Docker.
 name: genu
 
@@ -27,8 +28,8 @@ services:
     restart: unless-stopped
     environment:
       POSTGRES_USER: ${POSTGRES_USER:-genu}
-      # only on the stack's own network (no published port); set your own for anything but a trial
-      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:-genu}
+      # only on the stack's own network (no published port); no default: a password must be chosen
+      POSTGRES_PASSWORD: ${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD (in .env beside docker-compose.yml) to a password of your own}
       POSTGRES_DB: ${POSTGRES_DB:-genu}
     volumes:
       - pgdata:/var/lib/postgresql/data
@@ -60,7 +61,7 @@ services:
     command: ["genu", "api", "--host", "0.0.0.0", "--port", "8000"]
     environment:
       # a password with URL-reserved characters must be percent-encoded here
-      GENU_DATABASE_URL: postgresql+psycopg://${POSTGRES_USER:-genu}:${POSTGRES_PASSWORD:-genu}@postgres:5432/${POSTGRES_DB:-genu}
+      GENU_DATABASE_URL: postgresql+psycopg://${POSTGRES_USER:-genu}:${POSTGRES_PASSWORD:?set POSTGRES_PASSWORD}@postgres:5432/${POSTGRES_DB:-genu}
       GENU_ZENOH_MODE: client
       GENU_ZENOH_CONNECT: tcp/zenoh:7447
       GENU_ROBOT: ${GENU_ROBOT:-genu1}

@@ -61,10 +61,14 @@ def raw() -> dict:
     return yaml.safe_load(COMPOSE.read_text(encoding="utf-8"))
 
 
+SECRETS = {"POSTGRES_PASSWORD": "a-password-of-its-own"}
+"""The variables without a default: compose refuses to start without them."""
+
+
 @pytest.fixture(scope="module")
 def services(raw: dict) -> dict[str, dict]:
-    """The services as ``docker compose up`` with no environment set sees them."""
-    return interpolate(raw, {})["services"]
+    """The services as ``docker compose up`` with only the secrets set sees them."""
+    return interpolate(raw, SECRETS)["services"]
 
 
 def option(argv: list[str], flag: str) -> list[str]:
@@ -105,7 +109,7 @@ def test_postgres_is_healthchecked_and_the_backend_waits_for_it_and_the_router(s
 
 
 def test_configuration_is_by_environment_only(raw, services, monkeypatch):
-    interpolate(raw, {})  # raises if a variable has no default: the stack starts with no environment at all
+    interpolate(raw, SECRETS)  # raises if another variable has no default: the stack starts with the secrets alone
     for name, svc in services.items():
         assert "env_file" not in svc, name
         binds = [v for v in svc.get("volumes", []) if v.startswith(("./", "/"))]
@@ -129,6 +133,17 @@ def test_configuration_is_by_environment_only(raw, services, monkeypatch):
     shared = interpolate(raw, {"POSTGRES_PASSWORD": "s3cret"})["services"]
     assert shared["postgres"]["environment"]["POSTGRES_PASSWORD"] == "s3cret"
     assert ":s3cret@postgres:" in shared["backend"]["environment"]["GENU_DATABASE_URL"]
+
+
+def test_the_database_password_has_no_default_and_compose_says_so(raw):
+    text = COMPOSE.read_text(encoding="utf-8")
+    assert ":-genu}@" not in text and "POSTGRES_PASSWORD:-" not in text and "POSTGRES_PASSWORD-" not in text
+    for empty in ({}, {"POSTGRES_PASSWORD": ""}):  # unset or empty: both refused (":?")
+        with pytest.raises(KeyError, match="POSTGRES_PASSWORD"):
+            interpolate(raw, empty)
+    env = raw["services"]["postgres"]["environment"]["POSTGRES_PASSWORD"]
+    assert env.startswith("${POSTGRES_PASSWORD:?") and "set POSTGRES_PASSWORD" in env
+    assert "${POSTGRES_PASSWORD:?" in raw["services"]["backend"]["environment"]["GENU_DATABASE_URL"]
 
 
 def _subcommands() -> set[str]:
@@ -206,6 +221,11 @@ def test_docker_compose_validates_the_file():
     if probe.returncode != 0:
         pytest.skip(f"the docker CLI has no compose: {probe.stderr.strip().splitlines()[:1]}")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("COMPOSE_", "GENU_", "POSTGRES_"))}
+    refused = subprocess.run(
+        [docker, "compose", "-f", str(COMPOSE), "config", "-q"], capture_output=True, text=True, timeout=60, env=env
+    )
+    assert refused.returncode != 0 and "POSTGRES_PASSWORD" in refused.stderr, refused
+    env |= SECRETS
     res = subprocess.run(
         [docker, "compose", "-f", str(COMPOSE), "config", "-q"],
         capture_output=True,
