@@ -273,7 +273,7 @@ def test_the_t1_preview_shades_its_singular_stretch(page: Page, lab_dir: Path) -
     tab.click("#profile-submit")
     expect(tab).to_have_url(re.compile(r"#/profiles/\d+$"), timeout=30_000)
     page.stack.records["profile"] = int(tab.url.rsplit("/", 1)[1])
-    tab.wait_for_function("Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")
+    tab.wait_for_function("() => Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")
     page.banner("warn", "NOT feasible", "singularity")
     expect(tab.locator("#feasibility")).to_have_class(re.compile(r"\bwarn\b"))
     for plot in ("#plot-xm", "#plot-zm", "#plot-theta", "#plot-psi", "#plot-force", "#plot-det"):
@@ -338,8 +338,8 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
     tab.click("#start-confirm")
     expect(tab).to_have_url(re.compile(r"#/live/\d+$"), timeout=30_000)
     stack.records["session"] = int(tab.url.rsplit("/", 1)[1])
-    tab.wait_for_function("document.querySelector('#core-state')?.textContent === 'running'", timeout=20_000)
-    tab.wait_for_function("document.querySelector('#progress').value > 0")
+    tab.wait_for_function("() => document.querySelector('#core-state')?.textContent === 'running'", timeout=20_000)
+    tab.wait_for_function("() => document.querySelector('#progress').value > 0")
     expect(tab.locator("#time-left")).to_contain_text("left")
     first = tab.locator("#omega-min-value").text_content()
     assert re.fullmatch(r"\d+\.\d\d", first or ""), first
@@ -387,10 +387,10 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
     expect(frame).to_be_visible()
 
     tab.click("#btn-pause")
-    tab.wait_for_function("document.querySelector('#core-state').textContent === 'paused'")
+    tab.wait_for_function("() => document.querySelector('#core-state').textContent === 'paused'")
     expect(tab.locator("#btn-resume")).to_be_enabled()
     tab.click("#btn-resume")
-    tab.wait_for_function("document.querySelector('#core-state').textContent === 'running'")
+    tab.wait_for_function("() => document.querySelector('#core-state').textContent === 'running'")
 
 
 def test_escape_e_stops_the_running_session(page: Page) -> None:
@@ -398,7 +398,7 @@ def test_escape_e_stops_the_running_session(page: Page) -> None:
     stack = page.stack
     assert page.state() == "running"
     tab.keyboard.press("Escape")
-    tab.wait_for_function("['stopped', 'faulted'].includes(document.querySelector('#core-state').textContent)")
+    tab.wait_for_function("() => ['stopped', 'faulted'].includes(document.querySelector('#core-state').textContent)")
     page.banner("warn", "E-STOP sent", ROBOT)
     expect(tab.locator("#ended")).to_be_visible()
     for b in ("#btn-pause", "#btn-resume", "#btn-stop"):
