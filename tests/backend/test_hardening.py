@@ -429,10 +429,10 @@ def test_an_admin_changing_its_own_password_keeps_the_token_it_used(api):
 # ---------------------------------------------------------------- the last admin
 
 
-def test_the_last_active_admin_cannot_be_demoted_or_deactivated(api, tmp_path):
+def test_the_last_active_admin_cannot_be_demoted_or_deactivated(database_url):
     from tests.backend.conftest import LiveServer
 
-    url = f"sqlite:///{tmp_path / 'one-admin.db'}"
+    url = database_url  # on SQLite and PostgreSQL (where the other admins' rows are locked FOR UPDATE)
     with LiveServer(url) as server:
         create_account(url, "only", "admin", ADMIN_PASSWORD)
         r = httpx.post(f"{server.url}/api/v1/auth/login", data={"username": "only", "password": ADMIN_PASSWORD})
