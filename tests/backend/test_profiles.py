@@ -55,7 +55,9 @@ def test_lab_t2_with_its_force_table(therapist, viewer, lab_dir):
     pos = viewer.get(f"/profiles/{pid}/table").json()
     assert pos["kind"] == "position" and pos["rows"][0] == [0.0488, 0.7291, 0.0726, -0.024]
     plot = viewer.get(f"/profiles/{pid}/plot").json()
-    assert len(plot["t"]) == len(plot["psi"]) == len(plot["omega_min_deg"]) == 8001
+    # 8001 rows, cut to 889 buckets of 9 rows, two points each (backend.plot_points)
+    assert len(plot["t"]) == len(plot["psi"]) == len(plot["omega_min_deg"]) == len(plot["force"]["f_xm"]) == 1778
+    assert max(plot["force"]["f_xm"]) == max(r[0] for r in t["rows"])  # the extremes are kept
     assert plot["t"][-1] == pytest.approx(80.0) and set(plot["force"]) == {"f_xm", "f_zm", "m_theta", "m_psi"}
 
 
@@ -69,7 +71,8 @@ def test_lab_t1_has_a_singular_stretch_so_ok_is_false(therapist, viewer, lab_dir
     assert all(0 < v < 0.05 for v in f["max_speed"])
     plot = viewer.get(f"/profiles/{r.json()['id']}/plot").json()
     assert plot["singular_rows"] == [[1441, 3615]] and plot["force"] is None
-    assert min(plot["omega_min_deg"][1440:3615]) < 2.0
+    stretch = [om for t, om in zip(plot["t"], plot["omega_min_deg"], strict=True) if 14.40 <= t <= 36.14]
+    assert min(stretch) == pytest.approx(f["omega_min_deg"])  # the dip is kept, in its stretch
 
 
 def test_outside_the_limits_is_stored_with_ok_false(therapist):
