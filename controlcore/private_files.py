@@ -1,9 +1,8 @@
-"""Files and folders only their owner may read: modes 600 and 700 whatever the umask.
+"""Session logs only their owner may read: files 600, new folders 700, whatever the umask.
 
-For what holds patients' data: the clinic's SQLite database (names, birth dates, notes, password hashes)
-and the cores' session logs. The mode is set explicitly after creation (``chmod``), since creation modes
-pass through the umask. Folders that already existed are left as they are: the database may be put in a
-folder shared with other things (its file is still made 600).
+The logs are patients' data (every tick of their exercise). The modes are set explicitly after creation
+(creation modes pass through the umask); folders that already existed are left as they are. (``db``
+has its own ``db.private_files`` for the database: the layers keep db and controlcore apart.)
 """
 
 from __future__ import annotations
@@ -29,15 +28,6 @@ def make_dirs(path: Path) -> None:
         except FileExistsError:  # made meanwhile by another process
             continue
         os.chmod(p, DIR_MODE)
-
-
-def touch(path: Path) -> None:
-    """Create ``path`` empty if missing; make it 600 (an existing file too)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT, FILE_MODE)
-    try:
-        os.fchmod(fd, FILE_MODE)
-    finally:
-        os.close(fd)
 
 
 def create_text(path: Path) -> IO[str]:

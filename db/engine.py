@@ -10,7 +10,7 @@ from typing import Any
 from sqlalchemy import Engine, create_engine, event, make_url
 from sqlalchemy.orm import Session, sessionmaker
 
-from controlcore import private_files
+from db import private_files
 
 SQLITE_BUSY_TIMEOUT_S = 30.0
 SQLITE_MMAP_BYTES = 256 * 1024 * 1024
@@ -33,7 +33,7 @@ def _sqlite_on_connect(dbapi_connection: Any, _record: Any) -> None:
 
 def make_engine(url: str, pool_size: int = POOL_SIZE, max_overflow: int = MAX_OVERFLOW) -> Engine:
     """An engine for ``url``; for a SQLite file, its folder is created if missing (700) and the file is made
-    600 (``controlcore.private_files``). ``pool_size`` and
+    600 (``db.private_files``). ``pool_size`` and
     ``max_overflow`` size the connection pool (not for an in-memory SQLite database, which has none)."""
     parsed = make_url(url)
     pool = {"pool_size": pool_size, "max_overflow": max_overflow}

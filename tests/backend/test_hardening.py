@@ -354,14 +354,17 @@ def test_password_guessing_is_throttled_per_account_and_per_client_and_audited(a
     api.admin.post("/users", json={"name": name, "role": "viewer", "password": PASSWORD}).raise_for_status()
     with from_address(api, "127.0.0.2") as attacker:
         codes, retry_after = [], []
+        t0 = time.monotonic()  # before the first failure: the minute's window opens after it
         for i in range(200):
             r = attacker.post("/api/v1/auth/login", data={"username": name, "password": f"guess-{i}"})
             codes.append(r.status_code)
             if r.status_code == 429:
-                retry_after.append(int(r.headers["retry-after"]))
-        print(f"\n200 guesses: {codes.count(401)} x 401, {codes.count(429)} x 429, Retry-After {max(retry_after)} s")
+                retry_after.append((int(r.headers["retry-after"]), time.monotonic() - t0))
+        waits = [w for w, _ in retry_after]
+        print(f"\n200 guesses: {codes.count(401)} x 401, {codes.count(429)} x 429, Retry-After {max(waits)} s")
         assert codes[:5] == [401] * 5 and codes[5:] == [429] * 195
-        assert 50 <= min(retry_after) and max(retry_after) <= 60
+        # until the first failure is a minute old, however long the guesses took (a loaded machine)
+        assert all(60 - elapsed - 1 <= w <= 60 for w, elapsed in retry_after), retry_after
         # the right password too waits for the window: the guesser learns nothing from trying it
         assert attacker.post("/api/v1/auth/login", data={"username": name, "password": PASSWORD}).status_code == 429
         # per client: another account from the same address is refused as well
