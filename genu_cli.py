@@ -255,12 +255,16 @@ def cmd_core(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
         raise UsageError(f"no such Zenoh config file: {args.zenoh_config}")
+    _check_zenoh_files(args)
     try:
         zcfg = zenoh_config(
             mode=args.mode,
             listen=args.listen or (None if args.mode == "client" else ["tcp/127.0.0.1:7447"]),
             connect=args.connect,
             file=Path(args.zenoh_config) if args.zenoh_config else None,
+            users=Path(args.zenoh_users) if args.zenoh_users else None,
+            robot=args.robot,
+            credentials=_zenoh_credentials(args),
         )
     except Exception as exc:  # zenoh raises its own error types for bad configs
         raise UsageError(f"bad Zenoh configuration: {exc}") from None
@@ -293,8 +297,10 @@ def cmd_core(args: argparse.Namespace) -> int:
         service.start()
     except Exception as exc:  # e.g. the listen port is taken
         raise UsageError(f"cannot start the core: {exc}") from None
+    access = f"clinic identities of {args.zenoh_users} only" if args.zenoh_users else "no Zenoh authentication"
     print(
-        f"genu core: robot {args.robot} ({args.driver}) on Zenoh keys genu/{args.robot}/**, logs in {args.log_dir}",
+        f"genu core: robot {args.robot} ({args.driver}) on Zenoh keys genu/{args.robot}/**, logs in {args.log_dir}"
+        f" ({access})",
         flush=True,
     )
     try:
@@ -358,6 +364,11 @@ def cmd_api(args: argparse.Namespace) -> int:
         raise UsageError(f"--port must be between 1 and 65535, got {args.port}")
     _check_port_free(args.host, args.port)
     settings = _backend_settings()
+    if args.zenoh_credentials:
+        settings = settings.model_copy(update={"zenoh_credentials": args.zenoh_credentials})
+    _check_zenoh_files(
+        argparse.Namespace(zenoh_credentials=settings.zenoh_credentials and str(settings.zenoh_credentials))
+    )
     _migrate(settings.database_url)
     import uvicorn
 
@@ -385,11 +396,40 @@ def cmd_api(args: argparse.Namespace) -> int:
     return 0
 
 
-def _zenoh_client_side(mode: str, connect: list[str] | None):
-    from controlcore.service import zenoh_config
+def _zenoh_credentials(args: argparse.Namespace):
+    """--zenoh-credentials, else GENU_ZENOH_CREDENTIALS, else None (no authentication)."""
+    import os
+    from pathlib import Path
+
+    path = args.zenoh_credentials or os.environ.get("GENU_ZENOH_CREDENTIALS") or None
+    return Path(path) if path else None
+
+
+def _check_zenoh_files(args: argparse.Namespace) -> None:
+    from controlcore.zenoh_access import Credential, CredentialError
 
     try:
-        return zenoh_config(mode=mode, connect=connect or ["tcp/127.0.0.1:7447"])
+        creds = _zenoh_credentials(args)
+        if creds is not None:
+            Credential.read(creds)
+        users = getattr(args, "zenoh_users", None)
+        if users is not None:
+            from pathlib import Path
+
+            if not Path(users).is_file():
+                raise CredentialError(f"no Zenoh users file at {users}")
+    except CredentialError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _zenoh_client_side(args: argparse.Namespace):
+    from controlcore.service import zenoh_config
+
+    _check_zenoh_files(args)
+    try:
+        return zenoh_config(
+            mode=args.mode, connect=args.connect or ["tcp/127.0.0.1:7447"], credentials=_zenoh_credentials(args)
+        )
     except Exception as exc:  # zenoh raises its own error types for bad endpoints
         raise UsageError(f"bad Zenoh configuration: {exc}") from None
 
@@ -403,13 +443,86 @@ def cmd_viewer(args: argparse.Namespace) -> int:
         keys(args.robot)
     except WireError as exc:
         raise UsageError(str(exc)) from None
-    zcfg = _zenoh_client_side(args.mode, args.connect)
+    zcfg = _zenoh_client_side(args)
     from web.viewer import serve
 
     try:
         return serve(args.robot, args.host, args.port, zcfg)
     except OSError as exc:
         raise UsageError(f"cannot serve the viewer on {args.host}:{args.port}: {exc.strerror or exc}") from None
+
+
+ESTOP_TIMEOUT_S = 3.0
+
+
+def cmd_estop(args: argparse.Namespace) -> int:
+    """E-stop one robot straight at its core (no API): exit 0 once the core confirms, 1 when it cannot."""
+    import time
+    from pathlib import Path
+
+    import zenoh
+
+    from controlcore import wire
+    from controlcore.zenoh_access import Credential, CredentialError, authenticate
+
+    try:
+        key = f"{wire.keys(args.robot)['cmd']}/estop"
+    except wire.WireError as exc:
+        raise UsageError(str(exc)) from None
+    if not (math.isfinite(args.timeout) and 0.1 <= args.timeout <= 60.0):
+        raise UsageError("--timeout must be between 0.1 and 60 s")
+    creds = _zenoh_credentials(args)
+    if creds is None:
+        from backend.config import default_data_dir
+
+        bedside = default_data_dir() / "zenoh" / "bedside"  # genu up's, when it has run on this machine
+        creds = bedside if bedside.is_file() else None
+    try:
+        if creds is not None:
+            Credential.read(creds)
+    except CredentialError as exc:
+        raise UsageError(str(exc)) from None
+    endpoints = args.connect or ["tcp/127.0.0.1:7447"]
+    try:
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"client"')
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("connect/endpoints", json.dumps(endpoints))
+        if creds is not None:
+            authenticate(cfg, Path(creds))
+    except Exception as exc:  # zenoh raises its own error types for bad endpoints
+        raise UsageError(f"bad Zenoh configuration: {exc}") from None
+    where = f"robot {args.robot}'s core at {', '.join(endpoints)}"
+    deadline = time.monotonic() + args.timeout
+    try:
+        z = zenoh.open(cfg)
+    except Exception:  # nothing listens there, or it refused these credentials
+        sys.stderr.write(
+            f"genu estop: cannot reach {where}: no connection (is it running, are these the clinic's credentials?).\n"
+        )
+        return 1
+    try:
+        reason = "no reply (the core is down, or it refuses this identity)"
+        while (left := deadline - time.monotonic()) > 0:
+            for r in z.get(key, timeout=left):
+                if r.ok is None:
+                    continue
+                try:
+                    rep = wire.decode(r.ok.payload.to_bytes())
+                except wire.WireError as exc:
+                    reason = f"an unreadable reply ({exc})"
+                    continue
+                if rep.get("ok") and rep.get("estop"):
+                    print(f"genu estop: robot {args.robot} braked, state {rep.get('state')}", flush=True)
+                    return 0
+                reason = f"the core answered: {rep.get('reason')}"
+            if reason.startswith("the core"):
+                break
+            time.sleep(0.05)
+    finally:
+        z.close()
+    sys.stderr.write(f"genu estop: {where} did not confirm the e-stop within {args.timeout:g} s: {reason}.\n")
+    return 1
 
 
 def cmd_router(args: argparse.Namespace) -> int:
@@ -526,6 +639,14 @@ def cmd_admin_create_user(args: argparse.Namespace) -> int:
     return 0
 
 
+def _credentials_flag(p: argparse.ArgumentParser, whose: str) -> None:
+    p.add_argument(
+        "--zenoh-credentials",
+        metavar="FILE",
+        help=f"a user:password file to authenticate with ({whose}; or GENU_ZENOH_CREDENTIALS)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="genu", description="genu: knee-rehabilitation robot control core and clinic service")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -579,11 +700,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mocap-server", help="lab: the Motive host's IPv4 address (NatNet)")
     p.add_argument("--mocap-body", type=int, default=1, help="lab: the platform's rigid-body id in Motive")
     p.add_argument("--ft-address", help="lab: the Net F/T box's IPv4 address (RDT, UDP 49152)")
+    p.add_argument(
+        "--zenoh-users",
+        metavar="FILE",
+        help="a listening core: admit only the user:password pairs of FILE, under the clinic's access rules",
+    )
+    _credentials_flag(p, "a core that connects to a router, as the core identity")
     p.set_defaults(func=cmd_core)
 
     p = sub.add_parser("api", help="the clinic service: REST API (FastAPI under uvicorn), migrations at start")
     p.add_argument("--host", default="127.0.0.1", help="address to listen on")
     p.add_argument("--port", type=int, default=8000, help="TCP port")
+    _credentials_flag(p, "the backend identity")
     p.set_defaults(func=cmd_api)
 
     p = sub.add_parser("viewer", help="the live 3D view of one robot (viser), fed by its core's state over Zenoh")
@@ -592,7 +720,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--port", type=int, default=8080, help="TCP port of the 3D view")
     p.add_argument("--mode", choices=("peer", "client"), default="peer", help="Zenoh mode (client: via a router)")
     p.add_argument("--connect", action="append", help="Zenoh endpoint (default tcp/127.0.0.1:7447, the core)")
+    _credentials_flag(p, "the viewer identity")
     p.set_defaults(func=cmd_viewer)
+
+    p = sub.add_parser("estop", help="e-stop a robot at the bedside: straight to its core over Zenoh, no API needed")
+    p.add_argument("--robot", default="genu1", help="robot id (the keys genu/<robot>/...)")
+    p.add_argument(
+        "--connect", action="append", help="the core's (or router's) Zenoh endpoint (default tcp/127.0.0.1:7447)"
+    )
+    p.add_argument("--timeout", type=float, default=ESTOP_TIMEOUT_S, help="give up after this many s (exit 1)")
+    _credentials_flag(p, "the bedside identity; default genu up's, in its data directory")
+    p.set_defaults(func=cmd_estop)
 
     p = sub.add_parser("router", help="a Zenoh router for the multi-host topology (cores and API in client mode)")
     p.add_argument("--listen", action="append", help="endpoint to listen on (default tcp/127.0.0.1:7447)")

@@ -26,7 +26,8 @@ def default_database_url() -> str:
 
 class Settings(BaseSettings):
     """Configuration of the clinic service (env vars ``GENU_DATABASE_URL``, ``GENU_TOKEN_TTL_S``,
-    ``GENU_ZENOH_CONNECT``, ``GENU_ZENOH_MODE``, ``GENU_ROBOT``, ``GENU_ROBOTS``, ``GENU_VIEWER_URL``)."""
+    ``GENU_ZENOH_CONNECT``, ``GENU_ZENOH_MODE``, ``GENU_ZENOH_CREDENTIALS``, ``GENU_ROBOT``, ``GENU_ROBOTS``,
+    ``GENU_VIEWER_URL``)."""
 
     model_config = SettingsConfigDict(env_prefix="GENU_", extra="ignore")
 
@@ -39,6 +40,9 @@ class Settings(BaseSettings):
         default="tcp/127.0.0.1:7447", description="Zenoh endpoints of the control core(s), comma-separated"
     )
     zenoh_mode: Literal["client", "peer"] = Field(default="peer", description="Zenoh mode (peer: multicast off)")
+    zenoh_credentials: Path | None = Field(
+        default=None, description="a user:password file: the backend's Zenoh identity (none: no authentication)"
+    )
     robot: str = Field(
         default="genu1", min_length=1, max_length=64, pattern=r"^[A-Za-z0-9._-]+$", description="robot for /healthz"
     )

@@ -19,7 +19,7 @@ import time
 import zenoh
 
 from backend.config import Settings
-from controlcore import wire
+from controlcore import wire, zenoh_access
 
 log = logging.getLogger("genu.core_link")
 
@@ -38,10 +38,15 @@ class CoreUnreachable(Exception):
 
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
+    """Connect to the core(s); with credentials, as the backend identity, and (a peer) listening nowhere."""
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(settings.zenoh_mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
     cfg.insert_json5("connect/endpoints", json.dumps(settings.zenoh_endpoints))
+    if settings.zenoh_credentials is not None:
+        if settings.zenoh_mode == "peer":
+            cfg.insert_json5("listen/endpoints", "[]")
+        zenoh_access.authenticate(cfg, settings.zenoh_credentials)
     return cfg
 
 

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from controlcore import wire
+from controlcore import wire, zenoh_access
 from controlcore.controller import Controller, ControllerConfig, Measurement, TickOutput
 from controlcore.interfaces import Robot
 from controlcore.kinematics import evaluate_pose
@@ -88,18 +88,36 @@ class ServiceConfig:
 
 
 def zenoh_config(
-    mode: str = "peer", listen: list[str] | None = None, connect: list[str] | None = None, file: Path | None = None
+    mode: str = "peer",
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    file: Path | None = None,
+    *,
+    users: Path | None = None,
+    robot: str | None = None,
+    credentials: Path | None = None,
 ) -> zenoh.Config:
-    """A Zenoh config: from a JSON5 file, or peer on loopback (multicast scouting off) by default."""
+    """A Zenoh config: from a JSON5 file, or peer on loopback (multicast scouting off) by default.
+
+    ``users`` (a dictionary file) with ``robot``: the session refuses links without one of its user:password
+    pairs and applies the clinic's access rules for that robot (controlcore.zenoh_access).  ``credentials``
+    (a ``user:password`` file): the session opens its links as that user; a peer that connects with
+    credentials listens nowhere itself, so nothing reaches it but through the link it authenticated."""
     if file is not None:
         return zenoh.Config.from_file(str(file))
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("scouting/multicast/enabled", "false")
+    if listen is None and credentials is not None and mode == "peer":
+        listen = []
     if listen is not None:
         cfg.insert_json5("listen/endpoints", json.dumps(listen))
     if connect is not None:
         cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    if users is not None:
+        zenoh_access.protect(cfg, users, robot or "*", router=mode == "router")
+    if credentials is not None:
+        zenoh_access.authenticate(cfg, credentials)
     return cfg
 
 
