@@ -1,13 +1,21 @@
 """``genu up``: the whole product on one machine, as separate processes like a clinic runs them.
 
-The control core (simulated robot, peer on loopback), the clinic service with the dashboard (SQLite by
-default) and the 3D view, each its own process; the demo content is created on first run. Ctrl-C (or
-SIGTERM) stops them in reverse order: the API first, the core last, so a session in progress is stopped
-by its core. If any process dies, the others are stopped and the exit code is 1.
+The control core (simulated robot, peer listening on loopback), the clinic service with the dashboard (SQLite
+by default) and the 3D view, each its own process; the demo content and the Zenoh credentials
+(``<data dir>/zenoh``, controlcore.zenoh_access) are created on first run. The core admits only the clinic's
+identities: the API connects as ``backend``, the view as ``viewer``, ``genu estop`` as ``bedside``.
+
+Supervision: an API or view that dies is restarted after a pause that doubles with each quick death (1 s up to
+30 s, back to 1 s once it has run a minute), each logged; the core is never stopped because another process
+died (a session in progress goes on). The core dying ends genu up (exit 1) after the rest are stopped.
+Ctrl-C (or SIGTERM): a session in progress is first stopped along its path (``stop``: the DMP decelerates to
+rest), waited for at most EXERCISE_STOP_TIMEOUT_S (then, or on a second Ctrl-C, e-stopped), then the API and
+the view are stopped and the core last.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -23,6 +31,12 @@ from backend.config import Settings, default_data_dir
 
 READY_TIMEOUT_S = 60.0
 STOP_TIMEOUT_S = 10.0
+BACKOFF_FIRST_S = 1.0
+BACKOFF_MAX_S = 30.0
+STABLE_S = 60.0  # a process that ran this long before dying is restarted after BACKOFF_FIRST_S again
+# the core's stop ramp and settle time (about 3 s: controlcore's STOP_RAMP_S + STOP_SETTLE_S) with margin
+EXERCISE_STOP_TIMEOUT_S = 8.0
+MOVING = ("running", "paused", "stopping")
 
 
 @dataclass(frozen=True)
@@ -51,12 +65,113 @@ def _seed(settings: Settings, credentials: Path):
         engine.dispose()
 
 
-def _wait_http(url: str, procs: dict[str, subprocess.Popen], timeout_s: float) -> None:
+def _log(text: str) -> None:
+    print(f"genu up: {text}", flush=True)
+
+
+@dataclass
+class _Child:
+    """One supervised process and its restart state."""
+
+    name: str
+    argv: list[str]
+    env: dict[str, str]
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    quick_deaths: int = 0
+    restart_at: float | None = None
+
+    def spawn(self) -> None:
+        # its own process group: the terminal's Ctrl-C reaches genu up only, which stops the children in order
+        self.proc = subprocess.Popen(self.argv, env=self.env, start_new_session=True)
+        self.started_at = time.monotonic()
+        self.restart_at = None
+
+    def died(self) -> int | None:
+        """The exit code if the process has ended and no restart is pending yet."""
+        if self.proc is None or self.restart_at is not None:
+            return None
+        return self.proc.poll()
+
+    def schedule_restart(self, now: float) -> float:
+        self.quick_deaths = 0 if now - self.started_at >= STABLE_S else self.quick_deaths + 1
+        delay = min(BACKOFF_MAX_S, BACKOFF_FIRST_S * 2 ** max(0, self.quick_deaths - 1))
+        self.restart_at = now + delay
+        return delay
+
+
+def _stop(children: list[_Child]) -> None:
+    procs = [c.proc for c in children if c.proc is not None]
+    for p in reversed(procs):
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + STOP_TIMEOUT_S
+    for p in reversed(procs):
+        try:
+            p.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def stop_exercise(endpoint: str, credentials: Path, robot: str, interrupts: threading.Semaphore) -> str | None:
+    """Stop a session in progress on ``robot``'s core along its path, as the backend identity; e-stop it if it
+    is not at rest within EXERCISE_STOP_TIMEOUT_S or on a further interrupt (a release of ``interrupts``).
+    Returns what was done, None when nothing was moving or the core did not answer."""
+    import zenoh
+
+    from controlcore import wire
+    from controlcore.zenoh_access import authenticate
+
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", '"client"')
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    authenticate(cfg, credentials)
+    cmd = wire.keys(robot)["cmd"]
+
+    def ask(verb: str, timeout: float = 2.0) -> dict | None:
+        for r in z.get(f"{cmd}/{verb}", timeout=timeout):
+            if r.ok is not None:
+                try:
+                    return wire.decode(r.ok.payload.to_bytes())
+                except wire.WireError:
+                    return None
+        return None
+
+    try:
+        z = zenoh.open(cfg)
+    except Exception:  # the core is gone: nothing of ours can move the robot
+        return None
+    try:
+        status = ask("status")
+        if status is None or status.get("state") not in MOVING:
+            return None
+        session = status.get("session")
+        _log(f"stopping session {session} along its path (Ctrl-C again: e-stop)")
+        ask("stop")
+        deadline = time.monotonic() + EXERCISE_STOP_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if interrupts.acquire(timeout=0.1):
+                break
+            status = ask("status", timeout=1.0)
+            if status is not None and status.get("state") not in MOVING:
+                _log(f"session {session} {status.get('state')}")
+                return f"stopped ({status.get('state')})"
+        reply = ask("estop")
+        state = reply.get("state") if reply else "no reply"
+        _log(f"session {session} e-stopped ({state})")
+        return "e-stopped"
+    finally:
+        z.close()
+
+
+def _wait_http(url: str, children: list[_Child], timeout_s: float) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
-        for name, p in procs.items():
-            if p.poll() is not None:
-                raise RuntimeError(f"{name} exited with code {p.returncode} while starting")
+        for c in children:
+            if c.proc is not None and c.proc.poll() is not None:
+                raise RuntimeError(f"{c.name} exited with code {c.proc.returncode} while starting")
         try:
             if httpx.get(url, timeout=1.0).status_code < 500:
                 return
@@ -66,75 +181,83 @@ def _wait_http(url: str, procs: dict[str, subprocess.Popen], timeout_s: float) -
     raise RuntimeError(f"{url} did not answer within {timeout_s:.0f} s")
 
 
-def _stop(procs: dict[str, subprocess.Popen]) -> None:
-    for p in reversed(procs.values()):
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + STOP_TIMEOUT_S
-    for p in reversed(procs.values()):
-        try:
-            p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-
-
 def up(cfg: UpConfig) -> int:
-    """Run until Ctrl-C or until a process dies; migrations have been applied by the caller."""
+    """Run until Ctrl-C or until the core dies; migrations have been applied by the caller."""
+    from controlcore.zenoh_access import ensure_credentials
+
     data_dir = default_data_dir()
     account = _seed(cfg.settings, data_dir / "demo-credentials.txt")
+    zenoh_dir = ensure_credentials(data_dir / "zenoh")
     viewer_url = f"http://{cfg.host}:{cfg.viewer_port}"
-    env = {
-        **os.environ,
+    env = {k: v for k, v in os.environ.items() if k != "GENU_ZENOH_CREDENTIALS"}
+    env |= {
         "GENU_DATABASE_URL": cfg.settings.database_url,
         "GENU_ROBOT": cfg.robot,
         "GENU_ZENOH_MODE": "peer",
         "GENU_ZENOH_CONNECT": cfg.zenoh_endpoint,
         "GENU_VIEWER_URL": viewer_url,
     }
-    stop = threading.Event()
+    interrupts = threading.Semaphore(0)
     for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
-    procs: dict[str, subprocess.Popen] = {}
-    # Children ignore the terminal's Ctrl-C (own process group): genu up stops them in order.
-    spawn = {"env": env, "start_new_session": True}
+        signal.signal(sig, lambda *_: interrupts.release())
+    core = _Child(
+        "core",
+        _genu("core", "--robot", cfg.robot, "--listen", cfg.zenoh_endpoint, "--log-dir", str(data_dir / "logs"))
+        + ["--zenoh-users", str(zenoh_dir / "users")],
+        env,
+    )
+    api = _Child(
+        "api",
+        _genu("api", "--host", cfg.host, "--port", str(cfg.port)),
+        env | {"GENU_ZENOH_CREDENTIALS": str(zenoh_dir / "backend")},
+    )
+    viewer_argv = ["--robot", cfg.robot, "--host", cfg.host, "--port", str(cfg.viewer_port)]
+    viewer = _Child(
+        "viewer",
+        _genu(
+            "viewer", *viewer_argv, "--connect", cfg.zenoh_endpoint, "--zenoh-credentials", str(zenoh_dir / "viewer")
+        ),
+        env,
+    )
+    children = [core, api, viewer]
+    code = 0
     try:
-        procs["core"] = subprocess.Popen(
-            _genu("core", "--robot", cfg.robot, "--listen", cfg.zenoh_endpoint, "--log-dir", str(data_dir / "logs")),
-            **spawn,
-        )
-        procs["api"] = subprocess.Popen(_genu("api", "--host", cfg.host, "--port", str(cfg.port)), **spawn)
-        procs["viewer"] = subprocess.Popen(
-            _genu(
-                "viewer",
-                "--robot",
-                cfg.robot,
-                "--host",
-                cfg.host,
-                "--port",
-                str(cfg.viewer_port),
-                "--connect",
-                cfg.zenoh_endpoint,
-            ),
-            **spawn,
-        )
-        _wait_http(f"http://{cfg.host}:{cfg.port}/healthz", procs, READY_TIMEOUT_S)
-        _wait_http(viewer_url, procs, READY_TIMEOUT_S)
+        for c in children:
+            c.spawn()
+            _log(f"started {c.name} (pid {c.proc.pid})")
+        _wait_http(f"http://{cfg.host}:{cfg.port}/healthz", children, READY_TIMEOUT_S)
+        _wait_http(viewer_url, children, READY_TIMEOUT_S)
         print(
             f"genu up: dashboard http://{cfg.host}:{cfg.port}/  (3D view {viewer_url})\n"
             f"genu up: log in as {account.name} / {account.password}  (kept in {data_dir / 'demo-credentials.txt'})\n"
-            f"genu up: simulated robot {cfg.robot}, database {cfg.settings.database_url}; Ctrl-C stops everything",
+            f"genu up: simulated robot {cfg.robot}, database {cfg.settings.database_url}; Zenoh credentials in "
+            f"{zenoh_dir} (genu estop uses them); Ctrl-C stops everything",
             flush=True,
         )
-        while not stop.wait(0.5):
-            for name, p in procs.items():
-                if p.poll() is not None:
-                    print(f"genu up: {name} exited with code {p.returncode}; stopping the rest", flush=True)
-                    return 1
-        return 0
+        code = _supervise(core, [api, viewer], interrupts)
+        if code == 0:
+            stop_exercise(cfg.zenoh_endpoint, zenoh_dir / "backend", cfg.robot, interrupts)
     except RuntimeError as exc:
         print(f"genu up: {exc}; stopping the rest", file=sys.stderr, flush=True)
-        return 1
+        code = 1
     finally:
-        _stop(procs)
+        _stop(children)
         print("genu up: stopped", flush=True)
+    return code
+
+
+def _supervise(core: _Child, restartable: list[_Child], interrupts: threading.Semaphore) -> int:
+    """Until an interrupt (0) or the core's death (1): restart what dies among ``restartable``."""
+    while not interrupts.acquire(timeout=0.2):
+        if (rc := core.died()) is not None:
+            _log(f"core exited with code {rc}; stopping the rest")
+            return 1
+        now = time.monotonic()
+        for c in restartable:
+            if (rc := c.died()) is not None:
+                delay = c.schedule_restart(now)
+                _log(f"{c.name} exited with code {rc}; restarting it in {delay:g} s (the core goes on)")
+            elif c.restart_at is not None and now >= c.restart_at:
+                c.spawn()
+                _log(f"restarted {c.name} (pid {c.proc.pid})")
+    return 0
