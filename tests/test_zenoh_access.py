@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import stat
+import subprocess
 import threading
 import time
 from collections import Counter
@@ -26,6 +27,7 @@ from controlcore.service import CoreService, ServiceConfig, zenoh_config
 from controlcore.zenoh_access import Credential, CredentialError, acl, ensure_credentials
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
+from tests.test_cli import GENU, assert_usage_error
 from tests.test_service import free_port
 
 T1 = lab_table("T1")
@@ -145,11 +147,12 @@ def test_no_one_but_the_clinic_reaches_the_core_and_every_refusal_is_counted(cor
         refused: Counter = Counter()
         attempts: Counter = Counter()
 
-        # no credentials, and the backend's user name with a wrong password: no session opens at all
+        # no credentials, and the backend's user name with a wrong password: no session opens at all, one
+        # client per target, and a peer once (a peer's refused open takes 0.5 s)
         wrong = {"user": "backend", "pw": "not-the-password"}
         for who, kwargs in (("none", {}), ("wrong", wrong)):
-            for mode in ("client", "peer"):
-                for target in TARGETS:
+            for mode, targets in (("client", TARGETS), ("peer", TARGETS[:1])):
+                for target in targets:
                     attempts[who] += 1
                     try:
                         z = session(endpoint, mode, **kwargs)
@@ -178,7 +181,7 @@ def test_no_one_but_the_clinic_reaches_the_core_and_every_refusal_is_counted(cor
                 attempts[who] += len(targets)
                 refused[who] += sum(1 for t in targets if replies[t] == 0)
 
-        assert attempts == {"none": 16, "wrong": 16, "viewer": 16, "bedside": 12}
+        assert attempts == {"none": 9, "wrong": 9, "viewer": 16, "bedside": 12}
         assert refused == attempts, f"refused {dict(refused)} of {dict(attempts)}"
         # ... and nothing reached the core: still running the same session, no event since, no forged state
         status = watch.cmd("status")
@@ -204,3 +207,33 @@ def test_no_one_but_the_clinic_reaches_the_core_and_every_refusal_is_counted(cor
         assert watch.cmd("status")["state"] == "stopped"
     finally:
         backend.close()
+
+
+def estop(endpoint: str, *extra: str, env: dict | None = None) -> subprocess.CompletedProcess[str]:
+    argv = [GENU, "estop", "--robot", ROBOT, "--connect", endpoint, "--timeout", "2", *extra]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=30, env=env)
+
+
+def test_genu_estop_reaches_the_core_as_the_bedside_and_says_so_when_it_cannot(core, tmp_path):
+    service, creds, endpoint = core
+    assert service.state == "idle"
+    wrong = tmp_path / "wrong"
+    wrong.write_text("bedside:not-the-password\n")
+    for extra, reason in (
+        (("--zenoh-credentials", str(wrong)), "no connection"),  # refused at authentication
+        (("--zenoh-credentials", str(creds / "viewer"), "--timeout", "0.5"), "no reply"),  # denied by the rules
+    ):
+        res = estop(endpoint, *extra)
+        assert res.returncode == 1 and res.stderr.count("\n") == 1 and reason in res.stderr, res
+    res = estop(f"tcp/127.0.0.1:{free_port()}", "--zenoh-credentials", str(creds / "bedside"))
+    assert res.returncode == 1 and "cannot reach" in res.stderr and "Traceback" not in res.stderr, res
+    assert service.state == "idle"  # none of those reached it
+
+    assert_usage_error(estop(endpoint, "--zenoh-credentials", str(tmp_path / "missing")), "cannot read")
+    res = subprocess.run([GENU, "estop", "--robot", "a/b"], capture_output=True, text=True, timeout=30)
+    assert_usage_error(res, "robot id")
+
+    env = {k: v for k, v in os.environ.items() if k != "GENU_ZENOH_CREDENTIALS"}
+    res = estop(endpoint, env=env | {"GENU_ZENOH_CREDENTIALS": str(creds / "bedside")})
+    assert res.returncode == 0 and f"robot {ROBOT} braked, state stopped" in res.stdout, res
+    assert service.state == "stopped" and service.estop_latencies_s
