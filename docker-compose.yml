@@ -2,6 +2,9 @@
 # Every Zenoh session is a client of the router (no multicast across Docker networks). Configured by environment
 # only: each ${VAR:-default} below, from the shell or a .env file beside this one; the defaults run as is.
 # tests/test_deploy.py checks this file; tests/test_topology.py runs the same topology without Docker.
+# Zenoh admits only the clinic's identities: create their credentials once, before the first `up`, with
+#   genu zenoh-credentials ./deploy/secrets --core && sudo chown 10001:10001 ./deploy/secrets/*
+# (the image's user genu is uid 10001 and reads its own file; README, "Zenoh access").
 name: genu
 
 # The genu services share one image, built from the one Dockerfile.
@@ -20,6 +23,7 @@ x-core: &core
   depends_on:
     zenoh:
       condition: service_healthy
+  secrets: [zenoh_core] # each core joins the router as the core identity
 
 services:
   postgres:
@@ -45,8 +49,8 @@ services:
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./deploy/zenoh/router.json5:/etc/zenoh/router.json5:ro
-    ports:
-      - "${GENU_ZENOH_PORT:-7447}:7447"
+    # the dictionary of the clinic's identities; no port published: Zenoh is reachable on the stack's network only
+    secrets: [zenoh_users]
     # Listening on 7447 (0x1D17), read from the kernel: the image has no client to probe with. The API opens its
     # one Zenoh session at start and never reopens it, so it must not start before the router listens.
     healthcheck:
@@ -63,11 +67,13 @@ services:
       GENU_DATABASE_URL: postgresql+psycopg://${POSTGRES_USER:-genu}:${POSTGRES_PASSWORD:-genu}@postgres:5432/${POSTGRES_DB:-genu}
       GENU_ZENOH_MODE: client
       GENU_ZENOH_CONNECT: tcp/zenoh:7447
+      GENU_ZENOH_CREDENTIALS: /run/secrets/zenoh_backend
       GENU_ROBOT: ${GENU_ROBOT:-genu1}
       GENU_ROBOTS: genu1,genu2 # one core-<robot> service each, below
       # the 3D view as the clinicians' browsers reach it (the viewer service's published port)
       GENU_VIEWER_URL: ${GENU_VIEWER_URL:-http://localhost:8080}
       GENU_TOKEN_TTL_S: ${GENU_TOKEN_TTL_S:-28800}
+    secrets: [zenoh_backend]
     ports:
       - "${GENU_API_PORT:-8000}:8000"
     depends_on:
@@ -85,21 +91,22 @@ services:
   core-genu1:
     <<: *core
     command: ["genu", "core", "--robot", "genu1", "--mode", "client", "--connect", "tcp/zenoh:7447",
-              "--log-dir", "/var/lib/genu/logs"]
+              "--log-dir", "/var/lib/genu/logs", "--zenoh-credentials", "/run/secrets/zenoh_core"]
     volumes:
       - core-genu1-logs:/var/lib/genu/logs
 
   core-genu2:
     <<: *core
     command: ["genu", "core", "--robot", "genu2", "--mode", "client", "--connect", "tcp/zenoh:7447",
-              "--log-dir", "/var/lib/genu/logs"]
+              "--log-dir", "/var/lib/genu/logs", "--zenoh-credentials", "/run/secrets/zenoh_core"]
     volumes:
       - core-genu2-logs:/var/lib/genu/logs
 
   viewer:
     <<: *genu
     command: ["genu", "viewer", "--robot", "${GENU_VIEWER_ROBOT:-genu1}", "--host", "0.0.0.0", "--port", "8080",
-              "--mode", "client", "--connect", "tcp/zenoh:7447"]
+              "--mode", "client", "--connect", "tcp/zenoh:7447", "--zenoh-credentials", "/run/secrets/zenoh_viewer"]
+    secrets: [zenoh_viewer]
     ports:
       - "${GENU_VIEWER_PORT:-8080}:8080"
     depends_on:
@@ -110,3 +117,15 @@ volumes:
   pgdata:
   core-genu1-logs: # the flight recorders: each core's session logs outlive its container
   core-genu2-logs:
+
+# the clinic's Zenoh identities (genu zenoh-credentials DIR --core): the router's dictionary and one
+# user:password file per service; GENU_ZENOH_SECRETS names another folder. The bedside file is for genu estop.
+secrets:
+  zenoh_users:
+    file: ${GENU_ZENOH_SECRETS:-./deploy/secrets}/users
+  zenoh_backend:
+    file: ${GENU_ZENOH_SECRETS:-./deploy/secrets}/backend
+  zenoh_core:
+    file: ${GENU_ZENOH_SECRETS:-./deploy/secrets}/core
+  zenoh_viewer:
+    file: ${GENU_ZENOH_SECRETS:-./deploy/secrets}/viewer

@@ -539,6 +539,13 @@ def cmd_router(args: argparse.Namespace) -> int:
         cfg.insert_json5("mode", '"router"')
         cfg.insert_json5("scouting/multicast/enabled", "false")
         cfg.insert_json5("listen/endpoints", json.dumps(listen))
+        if args.zenoh_users is not None:
+            from controlcore.zenoh_access import CredentialError, protect
+
+            try:
+                protect(cfg, args.zenoh_users, router=True)
+            except CredentialError as exc:
+                raise UsageError(str(exc)) from None
         session = zenoh.open(cfg)
     except Exception as exc:  # a taken port or a bad endpoint
         raise UsageError(f"cannot start the Zenoh router on {', '.join(listen)}: {exc}") from None
@@ -550,6 +557,23 @@ def cmd_router(args: argparse.Namespace) -> int:
         stop.wait()
     finally:
         session.close()
+    return 0
+
+
+def cmd_zenoh_credentials(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from controlcore.zenoh_access import CLIENT_IDENTITIES, CredentialError, ensure_credentials
+
+    identities = (*CLIENT_IDENTITIES, "core") if args.core else CLIENT_IDENTITIES
+    try:
+        folder = ensure_credentials(Path(args.folder), identities)
+    except CredentialError as exc:
+        raise UsageError(str(exc)) from None
+    except OSError as exc:
+        raise UsageError(f"cannot write the credentials in {args.folder}: {exc.strerror}") from None
+    names = ", ".join(sorted(p.name for p in folder.iterdir()))
+    print(f"genu zenoh-credentials: {folder} (mode 700) holds {names} (mode 600)")
     return 0
 
 
@@ -734,7 +758,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="a Zenoh router for the multi-host topology (cores and API in client mode)")
     p.add_argument("--listen", action="append", help="endpoint to listen on (default tcp/127.0.0.1:7447)")
+    p.add_argument(
+        "--zenoh-users",
+        metavar="FILE",
+        help="admit only the user:password pairs of FILE, under the clinic's access rules for every robot",
+    )
     p.set_defaults(func=cmd_router)
+
+    p = sub.add_parser("zenoh-credentials", help="create the clinic's Zenoh credentials (kept if they exist)")
+    p.add_argument("folder", metavar="DIR", help="folder of the credentials: users (for the listener), one file each")
+    p.add_argument("--core", action="store_true", help="also the core identity, for cores that are a router's clients")
+    p.set_defaults(func=cmd_zenoh_credentials)
 
     p = sub.add_parser("up", help="everything on this machine: simulated core, API with the dashboard, 3D view")
     p.add_argument("--host", default="127.0.0.1", help="address of the dashboard and the 3D view")

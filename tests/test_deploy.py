@@ -20,6 +20,7 @@ import zenoh
 import genu_cli
 from backend.config import Settings
 from controlcore.service import REALTIME_PRIORITY
+from controlcore.zenoh_access import acl
 
 ROOT = Path(__file__).resolve().parents[1]
 COMPOSE = ROOT / "docker-compose.yml"
@@ -183,8 +184,28 @@ def test_the_router_config_is_valid_for_zenoh_and_matches_the_compose_file(servi
     svc = services["zenoh"]
     mount = svc["volumes"][0].split(":")[1]
     assert svc["command"] == ["-c", mount]
-    assert {container_port(p) for p in svc["ports"]} == {ROUTER_ENDPOINT.rsplit(":", 1)[1]} == {"7447"}
+    assert ROUTER_ENDPOINT.rsplit(":", 1)[1] == "7447" and "ports" not in svc  # reachable on the stack's network only
     assert ":1D17 " in svc["healthcheck"]["test"][1]  # 7447 in /proc/net/tcp's hexadecimal
+    # it admits the clinic's identities only (the users secret), under the rules of controlcore.zenoh_access
+    assert svc["secrets"] == ["zenoh_users"]
+    assert json.loads(cfg.get_json("transport/auth/usrpwd/dictionary_file")) == "/run/secrets/zenoh_users"
+    ref = zenoh.Config()  # as Zenoh reads the rules of controlcore.zenoh_access (it fills in its defaults)
+    ref.insert_json5("access_control", json.dumps(acl("*", router=True)))
+    assert json.loads(cfg.get_json("access_control")) == json.loads(ref.get_json("access_control"))
+
+
+def test_every_genu_service_joins_zenoh_as_its_own_identity(raw, services):
+    files = {name: spec["file"] for name, spec in raw["secrets"].items()}
+    assert set(files) == {"zenoh_users", "zenoh_backend", "zenoh_core", "zenoh_viewer"}
+    folder = interpolate(raw, {})["secrets"]["zenoh_users"]["file"].rsplit("/", 1)[0]
+    assert folder == "./deploy/secrets" and all(f.endswith(n.removeprefix("zenoh_")) for n, f in files.items())
+    assert services["backend"]["environment"]["GENU_ZENOH_CREDENTIALS"] == "/run/secrets/zenoh_backend"
+    for name, ident in (("backend", "backend"), ("viewer", "viewer"), *((c, "core") for c in CORES)):
+        assert services[name]["secrets"] == [f"zenoh_{ident}"], name
+        if name != "backend":
+            assert option(services[name]["command"], "--zenoh-credentials") == [f"/run/secrets/zenoh_{ident}"]
+    for ignore in (".gitignore", ".dockerignore"):  # the credentials stay out of git and out of the image
+        assert "deploy/secrets" in (ROOT / ignore).read_text(encoding="utf-8"), ignore
 
 
 def test_the_dockerfile_installs_the_lock_with_hashes_and_runs_as_a_user():

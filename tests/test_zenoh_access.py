@@ -237,3 +237,41 @@ def test_genu_estop_reaches_the_core_as_the_bedside_and_says_so_when_it_cannot(c
     res = estop(endpoint, env=env | {"GENU_ZENOH_CREDENTIALS": str(creds / "bedside")})
     assert res.returncode == 0 and f"robot {ROBOT} braked, state stopped" in res.stdout, res
     assert service.state == "stopped" and service.estop_latencies_s
+
+
+def test_through_a_router_the_same_identities_hold_and_only_a_core_may_serve(tmp_path):
+    """docker-compose's topology: the router admits and filters, the core is its client as the core identity."""
+    creds = ensure_credentials(tmp_path / "zenoh", ("backend", "viewer", "bedside", "core"))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(zenoh_config(mode="router", listen=[endpoint], users=creds / "users"))
+    robot = SimRobot(T1[0], PatientSpec(), seed=1)
+    service = CoreService(
+        robot,
+        ServiceConfig(robot=ROBOT, log_dir=tmp_path / "logs"),
+        zenoh_config(mode="client", connect=[endpoint], credentials=creds / "core"),
+        advance=robot.advance,
+        clock=lambda: robot.time_s,
+    )
+    service.start()
+    opened = [session(endpoint, "client", creds / who) for who in ("backend", "viewer", "bedside")]
+    backend, viewer, bedside = opened
+    try:
+        watch = Watch(backend)
+        viewer_states: list[bytes] = []
+        viewer.declare_subscriber(f"genu/{ROBOT}/state", lambda s: viewer_states.append(s.payload.to_bytes()))
+        assert watch.cmd("status")["state"] == "idle"
+        # the viewer posing as another robot's core: its queryable is never declared to the backend
+        viewer.declare_queryable(f"genu/{ROBOT}2/cmd/status", lambda q: q.reply(q.key_expr, b"{}"))
+        time.sleep(0.3)
+        assert attempt_all(viewer, TARGETS) == Counter(dict.fromkeys(TARGETS, 0))
+        assert attempt_all(bedside, TARGETS[:-1]) == Counter(
+            {t: int(t.endswith(("/estop", "/status"))) for t in TARGETS[:-1]}
+        )
+        assert attempt_all(backend, [f"genu/{ROBOT}2/cmd/status"]) == Counter({f"genu/{ROBOT}2/cmd/status": 0})
+        assert service.state == "stopped"  # by the bedside's e-stop, the one command of the lot that may pass
+        assert viewer_states and watch.states
+    finally:
+        for z in opened:
+            z.close()
+        service.close()
+        router.close()
