@@ -255,7 +255,7 @@ def cmd_core(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
         raise UsageError(f"no such Zenoh config file: {args.zenoh_config}")
-    _check_zenoh_files(args)
+    _check_zenoh_files(_zenoh_credentials(args), args.zenoh_users)
     try:
         zcfg = zenoh_config(
             mode=args.mode,
@@ -366,9 +366,7 @@ def cmd_api(args: argparse.Namespace) -> int:
     settings = _backend_settings()
     if args.zenoh_credentials:
         settings = settings.model_copy(update={"zenoh_credentials": args.zenoh_credentials})
-    _check_zenoh_files(
-        argparse.Namespace(zenoh_credentials=settings.zenoh_credentials and str(settings.zenoh_credentials))
-    )
+    _check_zenoh_files(settings.zenoh_credentials)
     _migrate(settings.database_url)
     import uvicorn
 
@@ -405,19 +403,17 @@ def _zenoh_credentials(args: argparse.Namespace):
     return Path(path) if path else None
 
 
-def _check_zenoh_files(args: argparse.Namespace) -> None:
+def _check_zenoh_files(credentials, users=None) -> None:
+    """A credentials file that is not one user:password line, or a users file that is missing: exit 2."""
+    from pathlib import Path
+
     from controlcore.zenoh_access import Credential, CredentialError
 
     try:
-        creds = _zenoh_credentials(args)
-        if creds is not None:
-            Credential.read(creds)
-        users = getattr(args, "zenoh_users", None)
-        if users is not None:
-            from pathlib import Path
-
-            if not Path(users).is_file():
-                raise CredentialError(f"no Zenoh users file at {users}")
+        if credentials is not None:
+            Credential.read(Path(credentials))
+        if users is not None and not Path(users).is_file():
+            raise CredentialError(f"no Zenoh users file at {users}")
     except CredentialError as exc:
         raise UsageError(str(exc)) from None
 
@@ -425,7 +421,7 @@ def _check_zenoh_files(args: argparse.Namespace) -> None:
 def _zenoh_client_side(args: argparse.Namespace):
     from controlcore.service import zenoh_config
 
-    _check_zenoh_files(args)
+    _check_zenoh_files(_zenoh_credentials(args))
     try:
         return zenoh_config(
             mode=args.mode, connect=args.connect or ["tcp/127.0.0.1:7447"], credentials=_zenoh_credentials(args)
@@ -463,7 +459,7 @@ def cmd_estop(args: argparse.Namespace) -> int:
     import zenoh
 
     from controlcore import wire
-    from controlcore.zenoh_access import Credential, CredentialError, authenticate
+    from controlcore.zenoh_access import authenticate
 
     try:
         key = f"{wire.keys(args.robot)['cmd']}/estop"
@@ -477,11 +473,7 @@ def cmd_estop(args: argparse.Namespace) -> int:
 
         bedside = default_data_dir() / "zenoh" / "bedside"  # genu up's, when it has run on this machine
         creds = bedside if bedside.is_file() else None
-    try:
-        if creds is not None:
-            Credential.read(creds)
-    except CredentialError as exc:
-        raise UsageError(str(exc)) from None
+    _check_zenoh_files(creds)
     endpoints = args.connect or ["tcp/127.0.0.1:7447"]
     try:
         cfg = zenoh.Config()

@@ -114,10 +114,10 @@ def _stop(children: list[_Child]) -> None:
             p.wait()
 
 
-def stop_exercise(endpoint: str, credentials: Path, robot: str, interrupts: threading.Semaphore) -> str | None:
+def stop_exercise(endpoint: str, credentials: Path, robot: str, interrupts: threading.Semaphore) -> None:
     """Stop a session in progress on ``robot``'s core along its path, as the backend identity; e-stop it if it
     is not at rest within EXERCISE_STOP_TIMEOUT_S or on a further interrupt (a release of ``interrupts``).
-    Returns what was done, None when nothing was moving or the core did not answer."""
+    Nothing to do when nothing moves or the core does not answer (then nothing of ours can move the robot)."""
     import zenoh
 
     from controlcore import wire
@@ -141,12 +141,12 @@ def stop_exercise(endpoint: str, credentials: Path, robot: str, interrupts: thre
 
     try:
         z = zenoh.open(cfg)
-    except Exception:  # the core is gone: nothing of ours can move the robot
-        return None
+    except Exception:  # the core is gone
+        return
     try:
         status = ask("status")
         if status is None or status.get("state") not in MOVING:
-            return None
+            return
         session = status.get("session")
         _log(f"stopping session {session} along its path (Ctrl-C again: e-stop)")
         ask("stop")
@@ -157,11 +157,10 @@ def stop_exercise(endpoint: str, credentials: Path, robot: str, interrupts: thre
             status = ask("status", timeout=1.0)
             if status is not None and status.get("state") not in MOVING:
                 _log(f"session {session} {status.get('state')}")
-                return f"stopped ({status.get('state')})"
+                return
         reply = ask("estop")
         state = reply.get("state") if reply else "no reply"
         _log(f"session {session} e-stopped ({state})")
-        return "e-stopped"
     finally:
         z.close()
 
