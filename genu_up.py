@@ -182,11 +182,16 @@ def _wait_http(url: str, children: list[_Child], timeout_s: float) -> None:
 
 def up(cfg: UpConfig) -> int:
     """Run until Ctrl-C or until the core dies; migrations have been applied by the caller."""
-    from controlcore.zenoh_access import ensure_credentials
+    from controlcore.zenoh_access import CredentialError, ensure_credentials
 
     data_dir = default_data_dir()
+    try:
+        zenoh_dir = ensure_credentials(data_dir / "zenoh")
+    except (OSError, CredentialError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) else str(exc)
+        print(f"genu up: cannot make the Zenoh credentials in {data_dir / 'zenoh'}: {reason}.", file=sys.stderr)
+        return 2
     account = _seed(cfg.settings, data_dir / "demo-credentials.txt")
-    zenoh_dir = ensure_credentials(data_dir / "zenoh")
     viewer_url = f"http://{cfg.host}:{cfg.viewer_port}"
     env = {k: v for k, v in os.environ.items() if k != "GENU_ZENOH_CREDENTIALS"}
     env |= {

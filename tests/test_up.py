@@ -126,6 +126,11 @@ def test_genu_up_refuses_bad_ports_with_one_sentence(tmp_path):
         [GENU, "up", "--zenoh", "bogus"], env=environ(tmp_path, None), capture_output=True, text=True, timeout=30
     )
     assert res.returncode == 2 and "--zenoh" in res.stderr and "Traceback" not in res.stderr, res
+    broken = tmp_path / "xdg" / "genu" / "zenoh"
+    broken.mkdir(parents=True)
+    (broken / "backend").write_text("not a credential\n")
+    res = subprocess.run([GENU, "up"], env=environ(tmp_path, None), capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "user:password" in res.stderr, res
 
 
 def test_genu_up_reports_a_process_that_cannot_start(tmp_path):
