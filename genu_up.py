@@ -81,11 +81,13 @@ class _Child:
     quick_deaths: int = 0
     restart_at: float | None = None
 
-    def spawn(self) -> None:
+    def spawn(self) -> int:
+        """Start the process; returns its pid."""
         # its own process group: the terminal's Ctrl-C reaches genu up only, which stops the children in order
         self.proc = subprocess.Popen(self.argv, env=self.env, start_new_session=True)
         self.started_at = time.monotonic()
         self.restart_at = None
+        return self.proc.pid
 
     def died(self) -> int | None:
         """The exit code if the process has ended and no restart is pending yet."""
@@ -227,8 +229,7 @@ def up(cfg: UpConfig) -> int:
     code = 0
     try:
         for c in children:
-            c.spawn()
-            _log(f"started {c.name} (pid {c.proc.pid})")
+            _log(f"started {c.name} (pid {c.spawn()})")
         _wait_http(f"http://{cfg.host}:{cfg.port}/healthz", children, READY_TIMEOUT_S)
         _wait_http(viewer_url, children, READY_TIMEOUT_S)
         print(
@@ -262,6 +263,5 @@ def _supervise(core: _Child, restartable: list[_Child], interrupts: threading.Se
                 delay = c.schedule_restart(now)
                 _log(f"{c.name} exited with code {rc}; restarting it in {delay:g} s (the core goes on)")
             elif c.restart_at is not None and now >= c.restart_at:
-                c.spawn()
-                _log(f"restarted {c.name} (pid {c.proc.pid})")
+                _log(f"restarted {c.name} (pid {c.spawn()})")
     return 0
