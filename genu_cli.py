@@ -507,9 +507,8 @@ def cmd_estop(args: argparse.Namespace) -> int:
                 if rep.get("ok") and rep.get("estop"):
                     print(f"genu estop: robot {args.robot} braked, state {rep.get('state')}", flush=True)
                     return 0
-                reason = f"the core answered: {rep.get('reason')}"
-            if reason.startswith("the core"):
-                break
+                sys.stderr.write(f"genu estop: {where} did not confirm the e-stop: {rep.get('reason')}.\n")
+                return 1
             time.sleep(0.05)
     finally:
         z.close()
