@@ -11,6 +11,7 @@ from fastapi import FastAPI
 from backend import errors
 from backend.api.main import api_routers
 from backend.api.routes import health
+from backend.api.routes.public_stop import StopLimiter
 from backend.config import Settings
 from backend.core_link import CoreLink
 from backend.ingest import Ingestor
@@ -69,6 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.token_cache = TokenCache()
     app.state.profile_cache = ProfileCache()
+    app.state.stop_limiter = StopLimiter()
     errors.install(app)
     app.include_router(health.router)
     for router in api_routers:

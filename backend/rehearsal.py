@@ -43,6 +43,7 @@ class Rehearsal:
     error: str | None = None
     result: dict[str, Any] | None = None
     series: dict[str, list] | None = None
+    place: int | None = None  # 1-based place in the queue while queued (set by Rehearsals.get)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def public(self) -> dict[str, Any]:
@@ -58,6 +59,7 @@ class Rehearsal:
                 "error": self.error,
                 "result": self.result,
                 "series": self.series,
+                "place": self.place if self.status == "queued" else None,
             }
 
 
@@ -106,7 +108,11 @@ class Rehearsals:
 
     def get(self, job_id: int) -> Rehearsal | None:
         with self._lock:
-            return self._jobs.get(job_id)
+            job = self._jobs.get(job_id)
+            if job is not None and job.status == "queued":
+                # jobs run in id order, one at a time: the place counts the ones still ahead of it, plus one
+                job.place = 1 + sum(1 for j in self._jobs.values() if j.id < job.id and j.status == "queued")
+            return job
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

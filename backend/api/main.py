@@ -7,7 +7,19 @@ request (about a tenth of a read's server time).
 
 from __future__ import annotations
 
-from backend.api.routes import audit, auth, config, patients, profiles, rehearsals, robots, schedules, sessions, users
+from backend.api.routes import (
+    audit,
+    auth,
+    config,
+    patients,
+    profiles,
+    public_stop,
+    rehearsals,
+    robots,
+    schedules,
+    sessions,
+    users,
+)
 
 api_routers = (
     auth.router,
@@ -17,6 +29,7 @@ api_routers = (
     schedules.router,
     sessions.router,
     rehearsals.router,
+    public_stop.router,
     robots.router,
     config.router,
     audit.router,

@@ -7,6 +7,7 @@ import { clearBanner, h, showBanner, showError } from "./dom.js";
 import * as history from "./history.js";
 import * as live from "./live.js";
 import * as login from "./login.js";
+import { anyMoving, movingRobots, openSessionsByRobot, publicStop, start as watchMoving } from "./moving.js";
 import * as patient from "./patient.js";
 import * as patients from "./patients.js";
 import * as profiles from "./profiles.js";
@@ -102,6 +103,42 @@ function updateHeader(show) {
 }
 
 function logout() {
+  if (anyMoving()) {
+    confirmLogout();
+    return;
+  }
+  doLogout();
+}
+
+/** Logging out leaves a moving robot moving: ask first (the login page keeps a STOP for it). */
+function confirmLogout() {
+  const names = movingRobots()
+    .map((r) => r.robot)
+    .join(", ");
+  const dialog = h("dialog#logout-dialog", { "aria-labelledby": "logout-dialog-title" });
+  const stay = h("button#logout-cancel.primary", { type: "button", onclick: () => dialog.close() }, "Stay logged in");
+  const go = h("button#logout-confirm.quiet", { type: "button" }, "Log out anyway");
+  go.addEventListener("click", () => {
+    dialog.close();
+    doLogout();
+  });
+  dialog.append(
+    h("h2#logout-dialog-title", null, "A session is running"),
+    h(
+      "p",
+      null,
+      `A session is running on ${names}. Logging out does not stop the robot; `,
+      "the login page keeps a STOP for it.",
+    ),
+    h("div.buttons", null, stay, go),
+  );
+  dialog.addEventListener("close", () => dialog.remove());
+  document.body.append(dialog);
+  dialog.showModal();
+  stay.focus();
+}
+
+function doLogout() {
   api.clearSession();
   forgetActiveSession();
   forgetConfig();
@@ -118,14 +155,6 @@ api.onUnauthorized((detail) => {
 });
 
 // ---------------------------------------------------------------- E-STOP
-async function openSessionsByRobot() {
-  const first = await api.get("/sessions", { limit: 1 });
-  const page = await api.get("/sessions", { skip: Math.max(0, first.count - 200), limit: 200 });
-  const byRobot = new Map();
-  for (const s of page.data) if (s.outcome === null) byRobot.set(s.robot, s);
-  return [...byRobot.values()];
-}
-
 /**
  * Post an e-stop for the session the dashboard knows is active (set by the live page or when a session
  * is started); without one, for the newest session still open on each robot. Nothing is sent when no
@@ -165,12 +194,18 @@ async function estop() {
 
 document.getElementById("estop").addEventListener("click", estop);
 document.getElementById("logout").addEventListener("click", logout);
+// Escape stops whatever moves (the robots polled as moving, or the session this tab started); with nothing
+// moving it keeps its usual meaning: it closes a dialog.
 document.addEventListener(
   "keydown",
   (e) => {
-    if (e.key !== "Escape" || e.repeat || !api.token() || document.getElementById("top").hidden) return;
+    if (e.key !== "Escape" || e.repeat) return;
+    const loggedIn = api.token() && !document.getElementById("top").hidden;
+    const dialogOpen = Boolean(document.querySelector("dialog[open]"));
+    if (!anyMoving() && (dialogOpen || !loggedIn || !activeSession())) return;
     e.preventDefault();
-    estop();
+    if (loggedIn) estop();
+    else publicStop(movingRobots().map((r) => r.robot));
   },
   true,
 );
@@ -180,3 +215,4 @@ window.addEventListener("unhandledrejection", (e) => {
 });
 window.addEventListener("hashchange", route);
 route();
+watchMoving();

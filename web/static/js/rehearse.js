@@ -1,5 +1,5 @@
 // #/rehearse/<profile_id>: run the profile on the simulated robot with a chosen simulated patient, follow
-// the run's progress (polled every 0.5 s) and show its result and its Omega_min, |det J_D| and evader
+// the run's place in the queue and progress (polled every 0.5 s) and show its result and its Omega_min, |det J_D| and evader
 // series.
 
 import * as api from "./api.js";
@@ -68,7 +68,6 @@ export async function render(view, page, id) {
         evader: evader.checked,
         seed: Number(seed.value),
       });
-      status.textContent = "Running…";
       poll(r.id);
     } catch (exc) {
       showError(exc);
@@ -82,8 +81,14 @@ export async function render(view, page, id) {
       const r = await api.get(`/rehearsals/${rid}`);
       if (!page.alive) return;
       progress.value = r.progress;
-      status.textContent = `${r.status}: ${Math.round(r.progress * 100)} %`;
-      if (r.status === "running") {
+      status.dataset.status = r.status;
+      if (r.status === "queued") {
+        status.textContent = r.place ? `Queued: place ${r.place} in line, waiting for its turn` : "Queued";
+      } else {
+        const word = { running: "Running", done: "Done", failed: "Failed" }[r.status] || r.status;
+        status.textContent = `${word}: ${Math.round(r.progress * 100)} %`;
+      }
+      if (r.status === "queued" || r.status === "running") {
         timer = setTimeout(() => poll(rid), POLL_MS);
         return;
       }

@@ -1,0 +1,253 @@
+"""The clinical workflow in real Chromium, walked as a therapist would, on one stack (``genu core`` simulated,
+``genu api``, ``genu viewer``; tests/web/test_dashboard.py's Stack) shared by the module. Records are made
+through the API where the item under test is not the making of them. Screenshots go to
+tests/artifacts/clinic-*.png."""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import httpx
+import pytest
+from playwright import sync_api
+
+from tests.backend.test_cli_backend import genu
+from tests.web.conftest import CHROMIUM_ARGS
+from tests.web.test_dashboard import ARTIFACTS, ROBOT, T1_TABLE, VIEWPORT, Page, Stack
+
+expect = sync_api.expect
+
+ADMIN, ADMIN_PASSWORD = "boss", "boss-password"
+RUN_ROWS = 3000  # a 30 s run: long enough to walk a page or two while it moves, stopped early in every test
+SETUP_MIN = 5
+
+
+class Clinic:
+    """The stack plus the records the tests share, and bookings placed one after the other on ROBOT."""
+
+    def __init__(self, stack: Stack, lab_dir: Path) -> None:
+        self.stack = stack
+        res = genu(
+            "admin", "create-user", ADMIN, "--role", "admin", "--password-stdin", env=stack.env, stdin=ADMIN_PASSWORD
+        )
+        assert res.returncode == 0, res.stderr
+        r = httpx.post(f"{stack.url}/api/v1/auth/login", data={"username": ADMIN, "password": ADMIN_PASSWORD})
+        self.admin = httpx.Client(
+            base_url=f"{stack.url}/api/v1", headers={"Authorization": f"Bearer {r.json()['access_token']}"}, timeout=30
+        )
+        api = stack.api
+        r = api.post(
+            "/patients", json={"code": "C-01", "name": "Clara Ortiz", "date_of_birth": "1970-03-04", "side": "left"}
+        )
+        assert r.status_code == 201, r.text
+        self.patient = r.json()["id"]
+        rows = (lab_dir / T1_TABLE).read_text().splitlines()[:RUN_ROWS]
+        r = api.post(
+            "/profiles",
+            data={"name": "T1-short", "patient_id": str(self.patient)},
+            files={"position": ("t1.txt", "\n".join(rows) + "\n")},
+        )
+        assert r.status_code == 201, r.text
+        self.profile = r.json()["id"]
+        self.next_start = datetime.now(UTC) + timedelta(minutes=2)
+
+    def book(self) -> dict:
+        """A booking starting soon (its start window is open: it may start up to 60 min before)."""
+        r = self.stack.api.post(
+            "/schedules",
+            json={
+                "patient_id": self.patient,
+                "profile_id": self.profile,
+                "robot": ROBOT,
+                "start": self.next_start.isoformat(),
+                "params": {"gain_adm": [0.004, 0.002, 0.04, 0.04], "speed_scale": 1.0},
+            },
+        )
+        assert r.status_code == 201, r.text
+        s = r.json()
+        self.next_start = datetime.fromisoformat(s["end"]).replace(tzinfo=UTC) + timedelta(minutes=SETUP_MIN, seconds=5)
+        return s
+
+    def run(self) -> int:
+        """Book and start a session; returns its id once the core runs it."""
+        r = self.stack.api.post("/sessions", json={"schedule_id": self.book()["id"]})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        deadline = time.monotonic() + 20
+        while self.stack.api.get("/robots/moving").json()["data"] == []:
+            assert time.monotonic() < deadline, "the robot does not show as moving"
+            time.sleep(0.1)
+        return sid
+
+    def audit_of(self, session_id: int) -> list[dict]:
+        r = self.admin.get("/audit", params={"entity": "session", "entity_id": session_id})
+        assert r.status_code == 200, r.text
+        return r.json()["data"]
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    s = Stack(tmp_path_factory.mktemp("clinic"))
+    try:
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def clinic(stack: Stack, lab_dir: Path) -> Iterator[Clinic]:
+    c = Clinic(stack, lab_dir)
+    yield c
+    c.admin.close()
+
+
+@pytest.fixture(scope="module")
+def browser(chromium: Path) -> Iterator:
+    with sync_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=str(chromium), args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture
+def tab(browser, stack: Stack) -> Iterator[Page]:
+    """A fresh tab (a context of its own: no token) for each test."""
+    p = Page(browser, stack)
+    try:
+        yield p
+    finally:
+        p.context.close()
+
+
+def shot(p: Page, name: str) -> None:
+    assert not p.errors, p.errors
+    width = p.tab.evaluate("document.documentElement.scrollWidth")
+    assert width <= VIEWPORT["width"], f"{name}: the page is {width} px wide"
+    ARTIFACTS.mkdir(exist_ok=True)
+    p.tab.screenshot(path=ARTIFACTS / f"clinic-{name}.png")
+
+
+def ended(clinic: Clinic, sid: int) -> dict:
+    s = clinic.stack.session_when_ended(sid)
+    assert s["outcome"] in ("stopped", "faulted"), s
+    return s
+
+
+# ---------------------------------------------------------------- safety on screen
+def test_a_fresh_tab_shows_a_stop_that_works_without_a_login(clinic: Clinic, tab: Page) -> None:
+    sid = clinic.run()
+    tab.go("/login")
+    panel = tab.tab.locator("#stop-panel")
+    expect(panel).to_be_visible(timeout=5_000)
+    expect(panel.locator(f".stop-row[data-robot='{ROBOT}']")).to_contain_text("running")
+    text = panel.inner_text()
+    assert "Clara" not in text and "C-01" not in text and "T1-short" not in text, text  # no patient data
+    shot(tab, "login-stop")
+    tab.tab.click(f"#public-stop-{ROBOT}")
+    tab.banner("warn", "STOP sent", ROBOT)
+    ended(clinic, sid)
+    expect(panel).to_be_hidden(timeout=5_000)
+    stops = [a for a in clinic.audit_of(sid) if a["action"] == "estop"]
+    assert stops and stops[0]["actor"] == "public stop 127.0.0.1", stops
+    assert stops[0]["user_id"] is None and stops[0]["after"]["client"] == "127.0.0.1", stops
+
+
+def test_a_running_session_shows_a_bar_and_logging_out_asks_first(clinic: Clinic, tab: Page) -> None:
+    tab.login()
+    sid = clinic.run()
+    tab.go("/patients")
+    bar = tab.tab.locator("#running-bar")
+    expect(bar).to_contain_text(f"Session running on {ROBOT}", timeout=5_000)
+    expect(bar.locator("a")).to_have_attribute("href", f"#/live/{sid}")
+    shot(tab, "running-bar")
+    tab.tab.click("#logout")
+    dialog = tab.tab.locator("#logout-dialog")
+    expect(dialog).to_be_visible()
+    expect(dialog).to_contain_text(ROBOT)
+    tab.tab.click("#logout-cancel")
+    expect(dialog).to_have_count(0)
+    expect(tab.tab).to_have_url(re.compile(r"#/patients$"))
+    tab.tab.click("#logout")
+    tab.tab.click("#logout-confirm")
+    expect(tab.tab).to_have_url(re.compile(r"#/login$"))
+    # logged out, the robot still moves: the login page has its STOP, and Escape presses it
+    expect(tab.tab.locator("#stop-panel")).to_be_visible(timeout=5_000)
+    tab.tab.keyboard.press("Escape")
+    tab.banner("warn", "STOP sent", ROBOT)
+    ended(clinic, sid)
+
+
+def test_an_expired_token_during_a_run_lands_on_a_login_page_with_the_stop(clinic: Clinic, tab: Page) -> None:
+    tab.login()
+    sid = clinic.run()
+    tab.go("/patients")
+    tab.tab.evaluate("sessionStorage.setItem('genu.token', 'expired-token')")
+    tab.go(f"/patients/{clinic.patient}")
+    expect(tab.tab).to_have_url(re.compile(r"#/login$"))
+    expect(tab.tab.locator(f"#public-stop-{ROBOT}")).to_be_visible(timeout=5_000)
+    tab.tab.click(f"#public-stop-{ROBOT}")
+    tab.banner("warn", "STOP sent")
+    ended(clinic, sid)
+
+
+def test_escape_closes_the_start_dialog_when_nothing_moves(clinic: Clinic, tab: Page) -> None:
+    s = clinic.book()
+    tab.login()
+    tab.go("/schedule")
+    block = tab.tab.locator(f"[data-testid=schedule-block][data-schedule-id='{s['id']}']")
+    block.locator("[data-testid=start-session]").click()
+    dialog = tab.tab.locator("#start-dialog")
+    expect(dialog).to_be_visible()
+    tab.tab.keyboard.press("Escape")
+    expect(dialog).to_have_count(0)
+    expect(tab.tab.locator("#banner")).not_to_contain_text("E-STOP")
+    assert clinic.stack.api.get("/sessions", params={"schedule_id": s["id"]}).json()["count"] == 0
+
+
+def test_escape_in_the_app_stops_a_session_this_tab_did_not_start(clinic: Clinic, tab: Page) -> None:
+    tab.login()
+    sid = clinic.run()
+    tab.go("/profiles")
+    expect(tab.tab.locator("#running-bar")).to_be_visible(timeout=5_000)
+    tab.tab.keyboard.press("Escape")
+    tab.banner("warn", "E-STOP sent", ROBOT)
+    ended(clinic, sid)
+
+
+def test_a_queued_rehearsal_shows_its_place_then_its_result(clinic: Clinic, tab: Page) -> None:
+    api = clinic.stack.api
+    ahead = [
+        api.post(f"/profiles/{clinic.profile}/rehearsals", json={"patient": "leg", "seed": k}).json()["id"]
+        for k in range(4)  # the queue's most: the tab's run waits behind them
+    ]
+    tab.login()
+    tab.go(f"/rehearse/{clinic.profile}")
+    tab.tab.click("#r-submit")
+    status = tab.tab.locator("#r-status")
+    expect(status).to_have_attribute("data-status", "queued")
+    expect(status).to_contain_text(re.compile(r"Queued: place [1-4] in line"))
+    expect(tab.tab.locator("#r-numbers")).to_have_count(0)
+    shot(tab, "rehearsal-queued")
+    expect(status).to_have_attribute("data-status", "done", timeout=120_000)
+    expect(tab.tab.locator("#r-numbers")).to_contain_text("Min Ω_min")
+    assert re.search(r"\d+\.\d\d deg", tab.tab.locator("#r-numbers").inner_text())
+    for rid in ahead:
+        assert api.get(f"/rehearsals/{rid}").json()["status"] == "done"
+
+
+def test_the_public_stop_is_rate_limited_per_address(clinic: Clinic) -> None:
+    url = f"{clinic.stack.url}/api/v1/robots"
+    assert httpx.post(f"{url}/not-a-robot/estop-public").status_code == 404
+    codes = [httpx.post(f"{url}/{ROBOT}/estop-public").status_code for _ in range(8)]
+    assert codes.count(429) >= 1 and codes[0] in (200, 429), codes
+    assert 200 not in codes[codes.index(429) :], codes
+    r = httpx.post(f"{url}/{ROBOT}/estop-public")
+    assert r.status_code == 429 and int(r.headers["Retry-After"]) >= 1, r.text
+    assert "too many stops" in r.json()["detail"]
+    assert httpx.get(f"{url}/moving").json() == {"data": []}
