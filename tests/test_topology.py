@@ -147,6 +147,7 @@ class Topology:
         self.watch: dict[str, StateWatch] = {}
         self.clients: list[httpx.Client] = []
         self._day = iter(range(1, 10_000))
+        self._free_from = datetime.now(UTC)
 
     def _router(self) -> Proc:
         return Proc("router", [GENU, "router", "--listen", self.endpoint], self.tmp / "router.out")
@@ -235,11 +236,13 @@ class Topology:
             "patient_id": patient["id"],
             "profile_id": r.json()["id"],
             "robot": robot,
-            "start": (datetime.now(UTC) + timedelta(days=day)).isoformat(),
+            # within the start window (up to 60 min early), after the previous booking's slot
+            "start": max(datetime.now(UTC) + timedelta(minutes=1), self._free_from).isoformat(),
             "params": PARAMS,
         }
         r = t.post("/schedules", json=body)
         assert r.status_code == 201, r.text
+        self._free_from = datetime.fromisoformat(r.json()["end"]) + timedelta(minutes=5, seconds=1)
         return r.json()
 
     def start_session(self, rows: np.ndarray, robot: str) -> dict:

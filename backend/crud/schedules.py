@@ -1,6 +1,9 @@
 """Schedules: booked, changed and cancelled (never deleted); two live schedules of one robot never overlap
-on [start, end + SETUP_MARGIN). A run at ``speed_scale`` s plays the profile's tables resampled in time
-(``resample``): round((N - 1) / s) + 1 rows at the same dt, which is what ``duration_s`` counts."""
+on [start, end + SETUP_MARGIN), except that a booking whose run has ended frees the rest of its slot. One
+booking is one run, started from START_EARLY before its start until its end (``crud.sessions``); its
+``state`` (``booking_state``) says how it ended: done, interrupted, cancelled or missed. A run at
+``speed_scale`` s plays the profile's tables resampled in time (``resample``): round((N - 1) / s) + 1 rows
+at the same dt, which is what ``duration_s`` counts."""
 
 from __future__ import annotations
 
@@ -8,7 +11,7 @@ from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Connection, select, text
+from sqlalchemy import Connection, exists, select, text
 from sqlalchemy.orm import Session
 
 from backend.crud import audit, pages
@@ -18,8 +21,48 @@ from db.models import Patient, Profile, Schedule, User
 from db.models import Session as RunSession
 
 SETUP_MARGIN = timedelta(minutes=5)
+START_EARLY = timedelta(minutes=60)
+"""A session may start this long before its booking's start (the patient is early, the robot free)."""
 FIELDS = ("patient_id", "profile_id", "robot", "start", "end", "duration_s", "params", "status", "cancelled_at")
 _T = Schedule.__table__
+_S = RunSession.__table__
+DERIVED = ("state", "session_id")
+"""Fields of the public schedule computed from its run, not stored."""
+BOOKING_STATES = ("scheduled", "running", "done", "interrupted", "cancelled", "missed")
+
+
+def booking_state(status: str, end: datetime, outcome: str | None, has_run: bool, now: datetime) -> str:
+    """scheduled (not run yet, its end ahead), running (its run open), done (the run finished), interrupted
+    (the run was stopped, faulted or lost), cancelled, or missed (never run, its end passed)."""
+    if status == "cancelled":
+        return "cancelled"
+    if has_run:
+        if outcome is None:
+            return "running"
+        return "done" if outcome == "finished" else "interrupted"
+    return "missed" if end <= now else "scheduled"
+
+
+def _last_run(column: str):
+    """The schedule's newest session's ``column`` (a correlated scalar subquery)."""
+    q = select(_S.c[column]).where(_S.c.schedule_id == _T.c.id).order_by(_S.c.id.desc()).limit(1)
+    return q.correlate(_T).scalar_subquery()
+
+
+def _columns(fields: tuple[str, ...]) -> list:
+    stored = [_T.c[f] for f in fields if f not in DERIVED]
+    need = [_T.c[f] for f in ("status", "end") if f not in fields]
+    return [*stored, *need, _last_run("id").label("run_id"), _last_run("outcome").label("run_outcome")]
+
+
+def _public(row: Any, fields: tuple[str, ...], now: datetime) -> dict[str, Any]:
+    m = row._mapping
+    out = {f: m[f] for f in fields if f not in DERIVED}
+    if "session_id" in fields:
+        out["session_id"] = m["run_id"]
+    if "state" in fields:
+        out["state"] = booking_state(m["status"], m["end"], m["run_outcome"], m["run_id"] is not None, now)
+    return out
 
 
 def run_rows(rows: int, speed_scale: float) -> int:
@@ -45,10 +88,10 @@ def get_schedule(session: Session, schedule_id: int) -> Schedule:
 
 def describe_schedule(conn: Connection, schedule_id: int, fields: tuple[str, ...]) -> dict[str, Any]:
     """The schedule's columns ``fields``, read without the ORM (cheaper: see ``patients.list_patients``)."""
-    row = conn.execute(select(*(_T.c[f] for f in fields)).where(_T.c.id == schedule_id)).first()
+    row = conn.execute(select(*_columns(fields)).where(_T.c.id == schedule_id)).first()
     if row is None:
         raise NotFound("schedule", schedule_id)
-    return dict(zip(fields, row, strict=True))
+    return _public(row, fields, utcnow())
 
 
 def list_schedules(
@@ -75,8 +118,9 @@ def list_schedules(
         q = q.where(_T.c.start < start_to)
     if not cancelled:
         q = q.where(_T.c.status == "scheduled")
-    page = q.with_only_columns(*(_T.c[f] for f in fields)).order_by(_T.c.start, _T.c.id).offset(skip).limit(limit)
-    rows = [dict(zip(fields, row, strict=True)) for row in conn.execute(page)]
+    page = q.with_only_columns(*_columns(fields)).order_by(_T.c.start, _T.c.id).offset(skip).limit(limit)
+    now = utcnow()
+    rows = [_public(row, fields, now) for row in conn.execute(page)]
     return rows, pages.total(conn, q, skip, limit, len(rows))
 
 
@@ -123,6 +167,7 @@ def _place(session: Session, s: Schedule, profile: Profile) -> None:
         Schedule.status == "scheduled",
         Schedule.start < s.blocked_until,
         Schedule.blocked_until > s.start,
+        ~exists().where(RunSession.schedule_id == Schedule.id, RunSession.outcome.is_not(None)),
     )
     if s.id is not None:
         q = q.where(Schedule.id != s.id)
@@ -151,16 +196,19 @@ def create_schedule(session: Session, actor: User, data: dict[str, Any]) -> Sche
     return s
 
 
-def _live(s: Schedule) -> None:
+def _live(session: Session, s: Schedule) -> None:
     if s.status != "scheduled":
         raise Conflict("status", f"schedule {s.id} is cancelled")
+    run = session.scalar(select(RunSession.id).where(RunSession.schedule_id == s.id).order_by(RunSession.id))
+    if run is not None:
+        raise Conflict("start", f"schedule {s.id} has been run as session {run}: book a new one instead")
     if s.start <= utcnow():
         raise Conflict("start", f"schedule {s.id} has already started")
 
 
 def update_schedule(session: Session, actor: User, schedule_id: int, changes: dict[str, Any]) -> Schedule:
     s = get_schedule(session, schedule_id)
-    _live(s)
+    _live(session, s)
     before = audit.snapshot(s, FIELDS)
     try:
         profile = _profile_for(session, s.patient_id, s.profile_id)

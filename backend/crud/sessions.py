@@ -4,6 +4,7 @@ and the ingestion of the core's session log into ``session_ticks``."""
 from __future__ import annotations
 
 import time
+from datetime import datetime
 from typing import Any
 
 from sqlalchemy import Connection, select, update
@@ -13,7 +14,7 @@ from backend.core_link import CoreLink
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, NotFound
 from backend.crud.profiles import table
-from backend.crud.schedules import get_schedule, resample
+from backend.crud.schedules import START_EARLY, get_schedule, resample
 from db.base import utcnow
 from db.models import Profile, Session, SessionTick, User
 
@@ -72,12 +73,38 @@ def load_request(profile: Profile, params: dict[str, Any], key: str) -> dict[str
     }
 
 
+def _utc(t: datetime) -> str:
+    return t.strftime("%Y-%m-%d %H:%M UTC")
+
+
+def startable(db: DbSession, schedule_id: int, start: datetime, end: datetime, now: datetime) -> None:
+    """Refuse (409 with the reason) a second run of a booking, and a start outside [start - START_EARLY, end)."""
+    run = db.execute(
+        select(Session.id, Session.outcome).where(Session.schedule_id == schedule_id).order_by(Session.id)
+    ).first()
+    if run is not None:
+        raise Conflict(
+            "schedule_id",
+            f"schedule {schedule_id} has already been run as session {run.id} ({run.outcome or 'running'}): "
+            "one booking is one run, book a repeat",
+        )
+    if now < start - START_EARLY:
+        raise Conflict(
+            "schedule_id",
+            f"schedule {schedule_id} is booked for {_utc(start)}: its session may start from "
+            f"{START_EARLY.seconds // 60} min before, at {_utc(start - START_EARLY)}",
+        )
+    if now >= end:
+        raise Conflict("schedule_id", f"schedule {schedule_id} ended at {_utc(end)} without a run: book it again")
+
+
 def start_session(db: DbSession, link: CoreLink, actor: User, schedule_id: int) -> Session:
     """Load and start the schedule's profile on its robot. The row is committed only once the core has
     started; a refusal raises CoreRefused, no core CoreUnreachable (and nothing is stored)."""
     sched = get_schedule(db, schedule_id)
     if sched.status != "scheduled":
         raise Conflict("schedule_id", f"schedule {schedule_id} is cancelled")
+    startable(db, sched.id, sched.start, sched.end, utcnow())
     profile = db.get(Profile, sched.profile_id)
     assert profile is not None
     try:

@@ -69,6 +69,11 @@ class SchedulePublic(BaseModel):
     duration_s: float = Field(description="the run: round((rows - 1) / speed_scale) steps of the profile's dt_s")
     params: dict[str, Any]
     status: Literal["scheduled", "cancelled"]
+    state: Literal["scheduled", "running", "done", "interrupted", "cancelled", "missed"] = Field(
+        description="how the booking stands: its run open (running), finished (done), stopped, faulted or lost "
+        "(interrupted); never run and its end passed (missed)"
+    )
+    session_id: int | None = Field(description="the booking's run (one booking, one run), null before it starts")
     created_by: int | None
     created_at: datetime
     updated_at: datetime

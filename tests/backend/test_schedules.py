@@ -252,7 +252,7 @@ def test_a_started_schedule_cannot_be_cancelled(server_db, therapist, admin, pro
         r.json()["detail"]
         == f"session: schedule {s['id']} has been started as session {run.id}, it cannot be cancelled"
     )
-    assert therapist.get(f"/schedules/{s['id']}").json() == s
+    assert therapist.get(f"/schedules/{s['id']}").json() == s | {"state": "done", "session_id": run.id}
     actions = [
         e["action"] for e in admin.get("/audit", params={"entity": "schedule", "entity_id": s["id"]}).json()["data"]
     ]
@@ -277,3 +277,86 @@ def test_times_at_the_edge_of_the_calendar_are_422_not_500(therapist, profile):
     for param, value in (("from", "9999-12-31T23:59:00-05:00"), ("to", "0001-01-01T00:00:00+01:00")):
         r = therapist.get("/schedules", params={param: value})
         assert r.status_code == 422 and r.json()["detail"][0]["msg"] == f"{param}: {out_of_range}", r.text
+
+
+def _run(server_db, schedule: dict, outcome: str | None) -> int:
+    """A session row of ``schedule`` (as start_session commits it), ended with ``outcome`` or still open."""
+    from db.models import Session
+
+    with server_db() as db:
+        run = Session(
+            schedule_id=schedule["id"],
+            robot=schedule["robot"],
+            session_key=unique("k-"),
+            state=outcome or "running",
+            outcome=outcome,
+        )
+        db.add(run)
+        db.commit()
+        return run.id
+
+
+def test_a_booking_ends_done_interrupted_cancelled_or_missed(server_db, therapist, profile):
+    from db.models import Schedule
+
+    patient = new_patient(therapist)
+    done, stopped, running, cancelled = (book(therapist, patient, profile, future()).json() for _ in range(4))
+    _run(server_db, done, "finished")
+    _run(server_db, stopped, "stopped")
+    _run(server_db, running, None)
+    therapist.delete(f"/schedules/{cancelled['id']}")
+    missed = book(therapist, patient, profile, future()).json()
+    with server_db() as db:  # a booking whose time has passed without a run (a start in the past is refused)
+        row = db.get(Schedule, missed["id"])
+        row.start, row.end = datetime(2024, 1, 1, 9, tzinfo=UTC), datetime(2024, 1, 1, 9, 0, 10, tzinfo=UTC)
+        row.blocked_until = row.end + timedelta(minutes=5)
+        db.commit()
+    states = {
+        s["id"]: (s["state"], s["session_id"] is not None)
+        for s in therapist.get("/schedules", params={"patient_id": patient["id"], "cancelled": True}).json()["data"]
+    }
+    assert states == {
+        done["id"]: ("done", True),
+        stopped["id"]: ("interrupted", True),
+        running["id"]: ("running", True),
+        cancelled["id"]: ("cancelled", False),
+        missed["id"]: ("missed", False),
+    }
+    r = therapist.post("/sessions", json={"schedule_id": missed["id"]})
+    assert r.status_code == 409 and "ended at 2024-01-01 09:00 UTC without a run: book it again" in r.text, r.text
+
+
+def test_one_booking_one_run_and_its_start_window(server_db, therapist, profile):
+    patient = new_patient(therapist)
+    ran = book(therapist, patient, profile, future()).json()
+    sid = _run(server_db, ran, "finished")
+    r = therapist.post("/sessions", json={"schedule_id": ran["id"]})
+    assert r.status_code == 409, r.text
+    assert r.json()["detail"] == (
+        f"schedule_id: schedule {ran['id']} has already been run as session {sid} (finished): "
+        "one booking is one run, book a repeat"
+    )
+    r = therapist.patch(f"/schedules/{ran['id']}", json={"start": future().isoformat()})
+    assert r.status_code == 409 and f"has been run as session {sid}" in r.text, r.text
+    later = book(therapist, patient, profile, datetime.now(UTC) + timedelta(minutes=61)).json()
+    r = therapist.post("/sessions", json={"schedule_id": later["id"]})  # refused before any core is asked
+    assert r.status_code == 409, r.text
+    assert "its session may start from 60 min before" in r.json()["detail"], r.text
+    assert therapist.get("/sessions", params={"schedule_id": later["id"]}).json()["count"] == 0
+
+
+def test_a_run_that_ended_frees_the_rest_of_its_slot(server_db, therapist, profile):
+    patient = new_patient(therapist)
+    at = future()
+    first = book(therapist, patient, profile, at).json()
+    assert book(therapist, patient, profile, at + timedelta(minutes=2)).status_code == 409
+    _run(server_db, first, None)  # running: the slot is still taken
+    assert book(therapist, patient, profile, at + timedelta(minutes=2)).status_code == 409
+    with server_db() as db:
+        from db.models import Session
+
+        run = db.query(Session).filter_by(schedule_id=first["id"]).one()
+        run.outcome = run.state = "stopped"
+        db.commit()
+    r = book(therapist, patient, profile, at + timedelta(seconds=3))
+    assert r.status_code == 201, r.text

@@ -101,11 +101,15 @@ class Clinic:
             "patient_id": pid,
             "profile_id": prof.json()["id"],
             "robot": ROBOT,
-            "start": (datetime.now(UTC) + timedelta(days=1 + len(rows) % 97)).isoformat(),
+            # within the start window (up to 60 min early), after the previous booking's slot
+            "start": max(
+                datetime.now(UTC) + timedelta(minutes=1), getattr(self, "_free_from", datetime.now(UTC))
+            ).isoformat(),
             "params": {"gain_adm": [0.004, 0.002, 0.04, 0.04], "speed_scale": 1.0},
         }
         sched = c.post("/schedules", json=body)
         assert sched.status_code == 201, sched.text
+        self._free_from = datetime.fromisoformat(sched.json()["end"]) + timedelta(minutes=5, seconds=1)
         r = c.post("/sessions", json={"schedule_id": sched.json()["id"]})
         assert r.status_code == 201, r.text
         return r.json()

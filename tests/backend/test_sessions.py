@@ -138,7 +138,8 @@ class Stack:
         r = t.post("/profiles", data={"name": f"T1-{len(rows)}"}, files={"position": ("t1.txt", lab_text(rows))})
         assert r.status_code == 201, r.text
         profile = r.json()
-        start = datetime.now(UTC) + timedelta(days=next(_day))
+        # within the start window (a session may start up to 60 min early), after the previous booking's slot
+        start = max(datetime.now(UTC) + timedelta(minutes=1), getattr(self, "_free_from", datetime.now(UTC)))
         body = {
             "patient_id": patient["id"],
             "profile_id": profile["id"],
@@ -148,6 +149,7 @@ class Stack:
         }
         r = t.post("/schedules", json=body)
         assert r.status_code == 201, r.text
+        self._free_from = datetime.fromisoformat(r.json()["end"]) + timedelta(minutes=5, seconds=1)
         return r.json()
 
     def wait_session(self, sid: int, pred, timeout: float = 60.0) -> dict:

@@ -17,7 +17,7 @@ from playwright import sync_api
 
 from tests.backend.test_cli_backend import genu
 from tests.web.conftest import CHROMIUM_ARGS
-from tests.web.test_dashboard import ARTIFACTS, ROBOT, T1_TABLE, VIEWPORT, Page, Stack
+from tests.web.test_dashboard import ARTIFACTS, ROBOT, T1_TABLE, VIEWPORT, Page, Stack, local_minutes_ahead
 
 expect = sync_api.expect
 
@@ -208,6 +208,7 @@ def test_escape_closes_the_start_dialog_when_nothing_moves(clinic: Clinic, tab: 
     expect(dialog).to_have_count(0)
     expect(tab.tab.locator("#banner")).not_to_contain_text("E-STOP")
     assert clinic.stack.api.get("/sessions", params={"schedule_id": s["id"]}).json()["count"] == 0
+    assert clinic.stack.api.delete(f"/schedules/{s['id']}").status_code == 200  # its slot free for later tests
 
 
 def test_escape_in_the_app_stops_a_session_this_tab_did_not_start(clinic: Clinic, tab: Page) -> None:
@@ -239,6 +240,103 @@ def test_a_queued_rehearsal_shows_its_place_then_its_result(clinic: Clinic, tab:
     assert re.search(r"\d+\.\d\d deg", tab.tab.locator("#r-numbers").inner_text())
     for rid in ahead:
         assert api.get(f"/rehearsals/{rid}").json()["status"] == "done"
+
+
+# ---------------------------------------------------------------- bookings that live and end
+def show_week_of(p: Page, iso: str) -> None:
+    """Page the calendar to the week holding the time ``iso`` (the screen's time zone)."""
+    cal = p.tab.locator("#calendar")
+    expect(cal).to_have_attribute("data-week", re.compile(r"\d"))
+    monday = p.tab.evaluate(
+        """(iso) => { const d = new Date(iso); const m = new Date(d.getFullYear(), d.getMonth(), d.getDate());
+            m.setDate(m.getDate() - ((m.getDay() + 6) % 7)); const z = (n) => String(n).padStart(2, "0");
+            return `${m.getFullYear()}-${z(m.getMonth() + 1)}-${z(m.getDate())}`; }""",
+        iso,
+    )
+    if cal.get_attribute("data-week") != monday:
+        p.tab.click("#week-next")
+    expect(cal).to_have_attribute("data-week", monday)
+
+
+def block_of(p: Page, schedule_id: int):
+    return p.tab.locator(f"[data-testid=schedule-block][data-schedule-id='{schedule_id}']")
+
+
+def test_plan_move_and_cancel_a_booking_in_the_calendar(clinic: Clinic, tab: Page) -> None:
+    api = clinic.stack.api
+    r = api.post(
+        "/patients", json={"code": "C-02", "name": "Other One", "date_of_birth": "1980-01-01", "side": "right"}
+    )
+    other = r.json()["id"]
+    rows = "0.048800 0.729100 0.072600 -0.024000\n" * 200
+    theirs = api.post("/profiles", data={"name": "theirs", "patient_id": str(other)}, files={"position": ("p", rows)})
+    template = api.post("/profiles", data={"name": "lab-template"}, files={"position": ("p", rows)})
+    tab.login()
+    tab.go("/schedule")
+    tab.tab.select_option("#s-patient", str(clinic.patient))
+    offered = tab.tab.locator("#s-profile option").all_inner_texts()
+    assert any(o.startswith("T1-short") for o in offered), offered
+    assert any(o.startswith("lab-template") and "template" in o for o in offered), offered
+    assert not any(o.startswith("theirs") for o in offered), offered  # another patient's profile
+    assert theirs.status_code == template.status_code == 201
+    tab.tab.select_option("#s-profile", str(clinic.profile))
+    tab.tab.fill("#s-start", local_minutes_ahead(tab.tab, 120))
+    tab.tab.click("#s-submit")
+    sid = int(re.search(r"schedule (\d+)", tab.banner("ok", "Planned schedule")).group(1))
+    booked = api.get(f"/schedules/{sid}").json()
+    block = block_of(tab, sid)
+    expect(block).to_have_attribute("data-state", "scheduled")
+    start_btn = block.locator("[data-testid=start-session]")
+    expect(start_btn).to_be_disabled()  # two hours ahead: the start window opens 60 min before
+    expect(start_btn).to_contain_text("Start from")
+    block.locator("[data-testid=change-booking]").click()
+    tab.tab.fill("#move-start", local_minutes_ahead(tab.tab, 180))
+    tab.tab.click("#move-confirm")
+    tab.banner("ok", "Booking moved")
+    moved = api.get(f"/schedules/{sid}").json()
+    shift = datetime.fromisoformat(moved["start"]) - datetime.fromisoformat(booked["start"])
+    assert abs(shift - timedelta(hours=1)) <= timedelta(minutes=1), (booked["start"], moved["start"])
+    show_week_of(tab, moved["start"])
+    block_of(tab, sid).locator("[data-testid=change-booking]").click()
+    tab.tab.click("#cancel-booking")
+    expect(tab.tab.locator("#cancel-booking")).to_have_text("Yes, cancel it")
+    shot(tab, "booking-change")
+    tab.tab.click("#cancel-booking")
+    tab.banner("ok", "cancelled")
+    expect(block_of(tab, sid)).to_have_attribute("data-state", "cancelled")
+    assert api.get(f"/schedules/{sid}").json()["state"] == "cancelled"
+
+
+def test_one_booking_one_run_and_a_repeat_in_one_click(clinic: Clinic, tab: Page) -> None:
+    api = clinic.stack.api
+    sid = clinic.run()
+    assert api.post(f"/sessions/{sid}/estop").status_code == 200
+    ended(clinic, sid)
+    first = api.get(f"/sessions/{sid}").json()["schedule_id"]
+    again = api.post("/sessions", json={"schedule_id": first})
+    assert again.status_code == 409 and "one booking is one run" in again.json()["detail"], again.text
+    tab.login()
+    tab.go("/schedule")
+    show_week_of(tab, api.get(f"/schedules/{first}").json()["start"])
+    block = block_of(tab, first)
+    expect(block).to_have_attribute("data-state", "interrupted")
+    expect(block).to_contain_text("interrupted")
+    expect(block.locator("[data-testid=start-session]")).to_have_count(0)
+    expect(block.locator("a.block-link")).to_have_attribute("href", f"#/sessions/{sid}")
+    block.locator("[data-testid=book-again]").click()
+    tab.banner("ok", "Booked again")
+    repeat = [s for s in api.get("/schedules").json()["data"] if s["state"] == "scheduled"]
+    assert len(repeat) == 1 and repeat[0]["profile_id"] == clinic.profile, repeat
+    new = block_of(tab, repeat[0]["id"])
+    shot(tab, "booking-again")
+    new.locator("[data-testid=start-session]").click()  # the run that ended early freed its slot: startable now
+    tab.tab.click("#start-confirm")
+    expect(tab.tab).to_have_url(re.compile(r"#/live/\d+$"), timeout=30_000)
+    run2 = int(tab.tab.url.rsplit("/", 1)[1])
+    tab.tab.wait_for_function("document.querySelector('#core-state')?.textContent === 'running'", timeout=20_000)
+    tab.tab.keyboard.press("Escape")
+    ended(clinic, run2)
+    assert api.get(f"/schedules/{repeat[0]['id']}").json()["state"] == "interrupted"
 
 
 def test_the_public_stop_is_rate_limited_per_address(clinic: Clinic) -> None:

@@ -52,7 +52,8 @@ async def list_schedules(
 def create_schedule(session: SessionDep, user: TherapistUser, body: ScheduleCreate) -> SchedulePublic:
     """409 naming the conflicting schedule when the robot is booked over [start, end + 5 min); 409 for an
     archived patient; 422 for an unknown patient or profile, or a profile outside the robot's limits."""
-    return SchedulePublic.model_validate(crud.create_schedule(session, user, body.model_dump()))
+    s = crud.create_schedule(session, user, body.model_dump())
+    return _one(session.connection(), s.id)
 
 
 @router.get("/{schedule_id}")
@@ -62,12 +63,14 @@ async def get_schedule(request: Request, _: ReaderUser, schedule_id: Id) -> Sche
 
 @router.patch("/{schedule_id}")
 def update_schedule(session: SessionDep, user: TherapistUser, schedule_id: Id, body: ScheduleUpdate) -> SchedulePublic:
-    """``robot``, ``start`` and/or ``params``; 409 once cancelled or started."""
+    """``robot``, ``start`` and/or ``params`` (moving a booking); 409 once cancelled or run."""
     changes = body.model_dump(exclude_unset=True)
-    return SchedulePublic.model_validate(crud.update_schedule(session, user, schedule_id, changes))
+    crud.update_schedule(session, user, schedule_id, changes)
+    return _one(session.connection(), schedule_id)
 
 
 @router.delete("/{schedule_id}")
 def cancel_schedule(session: SessionDep, user: TherapistUser, schedule_id: Id) -> SchedulePublic:
     """Cancels the schedule and returns it; 409 naming the session once it has been started."""
-    return SchedulePublic.model_validate(crud.cancel_schedule(session, user, schedule_id))
+    crud.cancel_schedule(session, user, schedule_id)
+    return _one(session.connection(), schedule_id)

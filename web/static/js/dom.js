@@ -94,6 +94,11 @@ export function dateTime(iso) {
   return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())} ${pad(d.getHours())}:${pad(d.getMinutes())}`;
 }
 
+/** The screen's time zone, e.g. "Europe/Madrid". */
+export function zoneName() {
+  return Intl.DateTimeFormat().resolvedOptions().timeZone || "local time";
+}
+
 export function hhmm(d) {
   return `${pad(d.getHours())}:${pad(d.getMinutes())}`;
 }

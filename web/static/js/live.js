@@ -176,15 +176,27 @@ export async function render(view, page, id) {
   const pauseBtn = btn("btn-pause", "Pause", "pause");
   const resumeBtn = btn("btn-resume", "Resume", "resume");
   const stopBtn = btn("btn-stop", "Stop", "stop", ".warn-btn");
+  // one booking is one run: a repeat is a new booking (same patient, profile, robot and settings, from the
+  // soonest whole minute), then started behind the usual confirmation
+  const repeat = async () => {
+    const soon = new Date(Math.ceil((Date.now() + 60_000) / 60_000) * 60_000);
+    try {
+      const again = await api.post("/schedules", {
+        patient_id: sched.patient_id,
+        profile_id: sched.profile_id,
+        robot: sched.robot,
+        start: soon.toISOString(),
+        params: sched.params,
+      });
+      confirmStart(again, `${pt.code} · ${pr.name} v${pr.version}`);
+    } catch (exc) {
+      showError(exc);
+    }
+  };
   const startBtn = h(
     "button#btn-start",
-    {
-      type: "button",
-      disabled: true,
-      title: "Start this schedule again (a new session)",
-      onclick: () => confirmStart(sched, `${pt.code} · ${pr.name} v${pr.version}`),
-    },
-    "Start again",
+    { type: "button", disabled: true, title: "Book the same exercise again and start it", onclick: repeat },
+    "Book a repeat",
   );
 
   const plots = {

@@ -1,6 +1,8 @@
 // #/schedule: a week calendar per robot (7 day columns, hour rows 07-20, widened to show any booking
 // outside them) with the booked sessions as blocks, and the form to plan one. An empty slot pre-fills
-// the form's start; a scheduled block starts its session (after a confirmation).
+// the form's start. A booking is one run: a scheduled block starts its session (after a confirmation)
+// from START_EARLY_MIN before its start until its end, and is moved or cancelled with "Change"; a block
+// whose run ended (done, interrupted) or that was missed offers "Book again" (a new booking, one click).
 
 import * as api from "./api.js";
 import {
@@ -14,9 +16,10 @@ import {
   readOnlyCard,
   showBanner,
   showError,
+  zoneName,
 } from "./dom.js";
 import { confirmStart } from "./start.js";
-import { ENDED_STATES, canWrite, config } from "./state.js";
+import { canWrite, config } from "./state.js";
 
 const FIRST_HOUR = 7;
 const LAST_HOUR = 20;
@@ -25,6 +28,15 @@ const DAY_NAMES = ["Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Satu
 const GAIN_DEFAULTS = [0.004, 0.002, 0.04, 0.04];
 const GAIN_DOFS = ["xm", "zm", "theta", "psi"];
 const GAIN_LABELS = ["xm", "zm", "θ", "ψ"];
+const START_EARLY_MIN = 60; // backend.crud.schedules.START_EARLY
+const STATE_WORDS = {
+  scheduled: "booked",
+  running: "running",
+  done: "done",
+  interrupted: "interrupted",
+  cancelled: "cancelled",
+  missed: "missed",
+};
 
 // The week and robot shown survive navigation within the app.
 let weekStart = mondayOf(new Date());
@@ -80,11 +92,11 @@ export async function render(view, page) {
       robot: shownRobot,
       from: weekStart.toISOString(),
       to: end.toISOString(),
+      cancelled: true,
       limit: 500,
     });
-    const sessions = await Promise.all(res.data.map((s) => api.get("/sessions", { schedule_id: s.id, limit: 50 })));
     if (mine !== seq || !page.alive) return;
-    const items = res.data.map((s, i) => ({ s, sessions: sessions[i].data }));
+    const items = res.data.map((s) => ({ s }));
     calendar.replaceChildren(...grid(items));
     calendar.dataset.week = localInputValue(weekStart).slice(0, 10);
   }
@@ -183,7 +195,7 @@ export async function render(view, page) {
     if (start < new Date()) showBanner("warn", "This slot is in the past: the server will refuse it.");
   }
 
-  function block({ s, sessions }, h0, lane, lanes) {
+  function block({ s }, h0, lane, lanes) {
     const a = new Date(s.start);
     const b = new Date(s.end);
     const top = a.getHours() + a.getMinutes() / 60 - h0;
@@ -191,39 +203,127 @@ export async function render(view, page) {
     const pt = patientById.get(s.patient_id);
     const pr = profileById.get(s.profile_id);
     const who = pt ? pt.code : `patient ${s.patient_id}`;
-    const what = pr ? `${pr.name} v${pr.version}` : `profile ${s.profile_id}`;
-    const last = sessions[sessions.length - 1];
-    const open = last && last.outcome === null && !ENDED_STATES.has(last.state);
-    let action;
-    if (last) {
-      action = h(
-        "a.block-link",
-        { href: open ? `#/live/${last.id}` : `#/sessions/${last.id}` },
-        open ? "Live view" : "History",
-      );
-    } else if (canWrite()) {
-      action = h(
-        "button.small.start",
-        {
-          type: "button",
-          dataset: { testid: "start-session", scheduleId: s.id },
-          onclick: () => confirmStart(s, `${who} · ${what}`),
-        },
-        "Start session",
+    const what = pr ? `${pr.name} v${pr.version}` : "profile (retired)";
+    const actions = [];
+    if (s.state === "running") {
+      actions.push(h("a.block-link", { href: `#/live/${s.session_id}` }, "Live view"));
+    } else if (s.session_id !== null) {
+      actions.push(h("a.block-link", { href: `#/sessions/${s.session_id}` }, "History"));
+    }
+    if (canWrite() && s.state === "scheduled") {
+      const opens = new Date(a.getTime() - START_EARLY_MIN * 60_000);
+      const now = new Date();
+      const open = now >= opens && now < b;
+      actions.push(
+        h(
+          "button.small.start",
+          {
+            type: "button",
+            disabled: !open,
+            title: open ? "Start the session" : `Can start from ${dateTime(opens.toISOString())} (${zoneName()})`,
+            dataset: { testid: "start-session", scheduleId: s.id },
+            onclick: () => confirmStart(s, `${who} · ${what}`),
+          },
+          open ? "Start session" : `Start from ${hhmm(opens)}`,
+        ),
+        h(
+          "button.small.change",
+          { type: "button", dataset: { testid: "change-booking" }, onclick: () => changeBooking(s, `${who} · ${what}`) },
+          "Change",
+        ),
       );
     }
+    if (canWrite() && ["done", "interrupted", "missed"].includes(s.state)) {
+      actions.push(
+        h(
+          "button.small.again",
+          { type: "button", dataset: { testid: "book-again" }, onclick: () => bookAgain(s) },
+          "Book again",
+        ),
+      );
+    }
+    const word = STATE_WORDS[s.state] || s.state;
     return h(
       "div.block",
       {
-        class: last ? (open ? "running" : "done") : "scheduled",
+        class: s.state,
         style: `--top: ${top}; --len: ${len}; --min: ${MIN_BLOCK_ROWS}; --lane: ${lane}; --lanes: ${lanes}`,
-        title: `${hhmm(a)}–${hhmm(b)} ${who} · ${what} (schedule ${s.id}${last ? `, ${last.state}` : ""})`,
-        dataset: { scheduleId: s.id, testid: "schedule-block" },
+        title: `${hhmm(a)}–${hhmm(b)} ${who} · ${what} (${word})`,
+        dataset: { scheduleId: s.id, testid: "schedule-block", state: s.state },
       },
-      h("span.block-time", null, `${hhmm(a)} ${who}`),
+      h("span.block-time", null, `${hhmm(a)} ${who}`, h("span.block-state", null, ` · ${word}`)),
       h("span.block-what", null, what),
-      action,
+      actions.length ? h("span.block-actions", null, actions) : null,
     );
+  }
+
+  /** Move (a new start) or cancel a booking that has not run, in a dialog. */
+  function changeBooking(s, label) {
+    const dialog = h("dialog#booking-dialog", { "aria-labelledby": "booking-dialog-title" });
+    const start = h("input#move-start", {
+      type: "datetime-local",
+      required: true,
+      step: 60,
+      value: localInputValue(new Date(s.start)),
+    });
+    const move = h("button#move-confirm.primary", { type: "button" }, "Move the booking");
+    const cancel = h("button#cancel-booking.danger", { type: "button" }, "Cancel the booking");
+    const close = h("button.quiet", { type: "button", onclick: () => dialog.close() }, "Close");
+    dialog.append(
+      h("h2#booking-dialog-title", null, "Change the booking"),
+      h("p", null, `${label} on ${s.robot}, ${dateTime(s.start)} for ${duration(s.duration_s)}.`),
+      field(`New start (${zoneName()})`, start),
+      h("div.buttons", null, move, cancel, close),
+    );
+    dialog.addEventListener("close", () => dialog.remove());
+    move.addEventListener("click", async () => {
+      try {
+        const moved = await api.patch(`/schedules/${s.id}`, { start: new Date(start.value).toISOString() });
+        dialog.close();
+        showBanner("ok", `Booking moved to ${dateTime(moved.start)} on ${moved.robot}.`);
+        await planned(moved);
+      } catch (exc) {
+        dialog.close();
+        showError(exc);
+      }
+    });
+    cancel.addEventListener("click", async () => {
+      if (cancel.dataset.armed !== "yes") {
+        cancel.dataset.armed = "yes";
+        cancel.textContent = "Yes, cancel it";
+        return;
+      }
+      try {
+        await api.del(`/schedules/${s.id}`);
+        dialog.close();
+        showBanner("ok", `Booking of ${dateTime(s.start)} cancelled.`);
+        await drawWeek();
+      } catch (exc) {
+        dialog.close();
+        showError(exc);
+      }
+    });
+    document.body.append(dialog);
+    dialog.showModal();
+    start.focus();
+  }
+
+  /** The same patient, profile, robot and settings, booked anew at the soonest whole minute ahead. */
+  async function bookAgain(s) {
+    const soon = new Date(Math.ceil((Date.now() + 60_000) / 60_000) * 60_000);
+    try {
+      const again = await api.post("/schedules", {
+        patient_id: s.patient_id,
+        profile_id: s.profile_id,
+        robot: s.robot,
+        start: soon.toISOString(),
+        params: s.params,
+      });
+      showBanner("ok", `Booked again: ${dateTime(again.start)}–${hhmm(new Date(again.end))} on ${again.robot}.`);
+      await planned(again);
+    } catch (exc) {
+      showError(exc);
+    }
   }
 
   robotSel.addEventListener("change", () => {
@@ -307,14 +407,24 @@ function planForm(robots, patients, profiles, planned) {
     option("", "choose…"),
     patients.map((p) => option(p.id, `${p.code} · ${p.name}`)),
   );
-  const profile = h(
-    "select#s-profile",
-    { required: true },
-    option("", "choose…"),
-    [...profiles]
-      .sort((a, b) => a.name.localeCompare(b.name) || b.version - a.version)
-      .map((p) => option(p.id, `${p.name} v${p.version} (${duration(p.duration_s)})${p.feasibility.ok ? "" : " ⚠"}`)),
-  );
+  const profile = h("select#s-profile", { required: true });
+  // the chosen patient's own profiles, then the lab's templates (profiles of no patient)
+  const listProfiles = () => {
+    const pid = Number(patient.value);
+    const label = (p) => `${p.name} v${p.version} (${duration(p.duration_s)})${p.feasibility.ok ? "" : " ⚠"}`;
+    const sorted = [...profiles].sort((a, b) => a.name.localeCompare(b.name) || b.version - a.version);
+    const own = sorted.filter((p) => pid && p.patient_id === pid);
+    const templates = sorted.filter((p) => p.patient_id === null);
+    profile.replaceChildren(
+      option("", pid ? "choose…" : "choose a patient first"),
+      own.length ? h("optgroup", { label: "This patient's profiles" }, own.map((p) => option(p.id, label(p)))) : null,
+      templates.length
+        ? h("optgroup", { label: "Lab templates" }, templates.map((p) => option(p.id, `${label(p)} · template`)))
+        : null,
+    );
+  };
+  patient.addEventListener("change", listProfiles);
+  listProfiles();
   const robot = h("select#s-robot", { required: true }, robots.map((r) => option(r, r)));
   const start = h("input#s-start", { type: "datetime-local", required: true, step: 60 });
   const gains = GAIN_DOFS.map((dof, i) =>

@@ -61,7 +61,7 @@ export function takeCarriedBanner() {
   return c;
 }
 
-export const ENDED_STATES = new Set(["finished", "stopped", "faulted"]);
+export const ENDED_STATES = new Set(["finished", "stopped", "faulted", "interrupted"]);
 
 const NEXT_KEY = "genu.next";
 
