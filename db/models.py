@@ -20,10 +20,12 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    event,
 )
 from sqlalchemy.orm import Mapped, mapped_column, relationship
 
 from db.base import Base, utcnow
+from db.search import search_key
 
 ROLES = ("admin", "therapist", "viewer")
 """admin: accounts and the audit trail; therapist: patients (and later profiles, schedules, sessions);
@@ -98,6 +100,14 @@ class Patient(Base):
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(default=utcnow, onupdate=utcnow)
     archived_at: Mapped[datetime | None]
+    # code and name folded (db.search): what the patient search compares, kept in step by _patient_key
+    search_key: Mapped[str] = mapped_column(Text, default="")
+
+
+@event.listens_for(Patient, "before_insert")
+@event.listens_for(Patient, "before_update")
+def _patient_key(_mapper: Any, _conn: Any, patient: Patient) -> None:
+    patient.search_key = search_key(patient.code, patient.name)
 
 
 class Profile(Base):
@@ -124,6 +134,8 @@ class Profile(Base):
     feasibility: Mapped[dict[str, Any]] = mapped_column(JSON)
     created_by: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    # retired: hidden from lists and booking, kept for the sessions that used it
+    retired_at: Mapped[datetime | None]
 
 
 class Schedule(Base):

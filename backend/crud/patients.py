@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from sqlalchemy import Connection, func, or_, select
+from sqlalchemy import Connection, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -12,6 +12,7 @@ from backend.crud import audit, pages
 from backend.crud.errors import Conflict, NotFound
 from db.base import utcnow
 from db.models import Patient, User
+from db.search import fold
 
 FIELDS = ("code", "name", "date_of_birth", "side", "notes", "archived_at")
 DUPLICATE_CODE = ("code", "already used by another patient")
@@ -44,9 +45,8 @@ def list_patients(
     if not archived:
         q = q.where(_T.c.archived_at.is_(None))
     if search:
-        pattern = "%" + search.lower().replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
-        code, name = func.lower(_T.c.code), func.lower(_T.c.name)
-        q = q.where(or_(code.like(pattern, escape="\\"), name.like(pattern, escape="\\")))
+        folded = fold(search).replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_")
+        q = q.where(_T.c.search_key.like(f"%{folded}%", escape="\\"))
     page = q.with_only_columns(*(_T.c[f] for f in fields)).order_by(_T.c.code).offset(skip).limit(limit)
     rows = [dict(zip(fields, row, strict=True)) for row in conn.execute(page)]
     return rows, pages.total(conn, q, skip, limit, len(rows))

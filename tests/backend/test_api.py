@@ -86,6 +86,18 @@ def test_therapist_creates_updates_archives_and_searches(therapist):
     assert back.json()["archived"] is False
 
 
+def test_search_ignores_accents_and_case_on_both_databases(therapist):
+    p = new_patient(therapist, name="Søren Ñúñez-O'Brien")
+    for q in ("nunez", "ñúñez", "ÑÚÑEZ", "SOREN ÑU", "o'brien"):
+        found = therapist.get("/patients", params={"q": q}).json()
+        assert [x["id"] for x in found["data"]] == [p["id"]], q
+    assert therapist.get("/patients", params={"q": "nunezz"}).json()["count"] == 0
+    therapist.patch(f"/patients/{p['id']}", json={"name": "Straße Ægir"})  # the key follows an edit
+    assert therapist.get("/patients", params={"q": "nunez"}).json()["count"] == 0
+    for q in ("strasse", "STRAẞE", "aegir"):
+        assert [x["id"] for x in therapist.get("/patients", params={"q": q}).json()["data"]] == [p["id"]], q
+
+
 def test_duplicate_code_is_409_naming_the_field(therapist):
     p = new_patient(therapist)
     r = therapist.post(

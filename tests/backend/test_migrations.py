@@ -113,3 +113,28 @@ def test_foreign_keys_are_enforced(session):
     with pytest.raises(IntegrityError):
         session.commit()
     session.rollback()
+
+
+def test_the_clinic_migration_fills_the_search_key_of_existing_patients(database_url):
+    """Patients stored before 0005 get their accent-free search key from the migration."""
+    from alembic import command
+
+    from backend.migrate import alembic_config
+
+    cfg = alembic_config(database_url)
+    command.upgrade(cfg, "0004")
+    engine = make_engine(database_url)
+    try:
+        with engine.begin() as conn:
+            conn.exec_driver_sql(
+                "INSERT INTO patients (code, name, date_of_birth, side, notes, created_at, updated_at) "
+                "VALUES ('P-Ø', 'Søren Ñúñez-O''Brien', '1970-01-02', 'left', '', '2026-01-01', '2026-01-01')"
+            )
+        command.upgrade(cfg, "head")
+        with engine.connect() as conn:
+            assert conn.exec_driver_sql("SELECT search_key FROM patients").scalar() == "p-o\nsoren nunez-o'brien"
+        command.downgrade(cfg, "0004")
+        with engine.connect() as conn:
+            assert "search_key" not in {c["name"] for c in inspect(conn).get_columns("patients")}
+    finally:
+        engine.dispose()

@@ -339,6 +339,58 @@ def test_one_booking_one_run_and_a_repeat_in_one_click(clinic: Clinic, tab: Page
     assert api.get(f"/schedules/{repeat[0]['id']}").json()["state"] == "interrupted"
 
 
+# ---------------------------------------------------------------- patients
+def test_edit_a_patient_and_find_them_without_accents(clinic: Clinic, tab: Page) -> None:
+    api = clinic.stack.api
+    r = api.post(
+        "/patients", json={"code": "C-03", "name": "Søren Ñúñez-O'Brien", "date_of_birth": "1955-06-07", "side": "left"}
+    )
+    assert r.status_code == 201, r.text
+    pid = r.json()["id"]
+    tab.login()
+    rows = tab.tab.locator("#patient-list tbody tr")
+    for q in ("nunez", "ñúñez", "ÑÚÑEZ"):
+        tab.tab.fill("#patient-search", q)
+        expect(rows).to_have_count(1)
+        expect(rows.first).to_contain_text("Søren Ñúñez-O'Brien")
+    shot(tab, "patients-accent-search")
+    tab.go(f"/patients/{pid}")
+    tab.tab.click("#patient-edit summary")
+    tab.tab.fill("#pe-name", "Søren Ñúñez-O'Brien Jr")
+    tab.tab.select_option("#pe-side", "both")
+    tab.tab.fill("#pe-notes", "left ACL, week 3")
+    tab.tab.click("#pe-save")
+    tab.banner("ok", "C-03 saved")
+    expect(tab.tab.locator("#patient-title")).to_have_text("C-03 · Søren Ñúñez-O'Brien Jr")
+    after = api.get(f"/patients/{pid}").json()
+    assert (after["name"], after["side"], after["notes"]) == ("Søren Ñúñez-O'Brien Jr", "both", "left ACL, week 3")
+    shot(tab, "patient-edit")
+
+
+def test_a_long_unbroken_name_wraps_or_is_cut_with_a_title(clinic: Clinic, tab: Page) -> None:
+    long_name = "W" * 128  # the longest name a patient may have, with nowhere to break
+    r = clinic.stack.api.post(
+        "/patients", json={"code": "C-LONG", "name": long_name, "date_of_birth": "1990-01-01", "side": "right"}
+    )
+    assert r.status_code == 201, r.text
+    tab.login()
+    for route, select in (("/profiles", None), ("/schedule", "#s-patient"), ("/patients", None)):
+        tab.go(route)
+        expect(tab.tab.locator("main")).to_contain_text(re.compile(r"\w"))
+        tab.tab.wait_for_load_state("networkidle")
+        if select:
+            cut = tab.tab.locator(f"{select} option", has_text="C-LONG")
+            assert (cut.get_attribute("title") or "").endswith(long_name)
+            assert cut.inner_text().endswith("…")
+            assert tab.tab.locator(select).evaluate("e => e.getBoundingClientRect().width") < 700
+        shot(tab, f"long-name{route.replace('/', '-')}")
+    cell = tab.tab.locator("#patient-list tbody tr", has_text="C-LONG").locator("td span[title]")
+    assert cell.get_attribute("title") == long_name and cell.inner_text().endswith("…")
+    tab.go(f"/patients/{r.json()['id']}")
+    expect(tab.tab.locator("#patient-title")).to_contain_text("C-LONG")
+    shot(tab, "long-name-patient")
+
+
 def test_the_public_stop_is_rate_limited_per_address(clinic: Clinic) -> None:
     url = f"{clinic.stack.url}/api/v1/robots"
     assert httpx.post(f"{url}/not-a-robot/estop-public").status_code == 404

@@ -43,8 +43,20 @@ export function field(label, control, hint) {
   return h("div.field", null, h("label", { for: control.id }, label), control, help);
 }
 
+const OPTION_CHARS = 60;
+
+/** An <option>; a text longer than OPTION_CHARS is cut (an unbroken name would widen its select past the
+ * screen), whole in its title. */
 export function option(value, text, selected = false) {
-  return h("option", { value: String(value), selected }, text);
+  const t = String(text);
+  const cut = t.length > OPTION_CHARS ? `${t.slice(0, OPTION_CHARS - 1)}…` : t;
+  return h("option", { value: String(value), selected, title: cut === t ? null : t }, cut);
+}
+
+/** Text cut to `n` characters with an ellipsis, the whole of it in a title: a span. */
+export function clipped(text, n = 80) {
+  const t = String(text);
+  return t.length > n ? h("span", { title: t }, `${t.slice(0, n - 1)}…`) : t;
 }
 
 /** The side card standing in for a form this account may not use (its role only reads). */

@@ -2,9 +2,9 @@
 // (range of motion, interaction force, evader use, tracking error) as a table and small plots.
 
 import * as api from "./api.js";
-import { DEG, dateTime, duration, h, num, showError } from "./dom.js";
+import { DEG, dateTime, duration, field, h, num, option, showError } from "./dom.js";
 import { plotFigure } from "./plot.js";
-import { ENDED_STATES } from "./state.js";
+import { ENDED_STATES, canWrite, carryBanner } from "./state.js";
 
 const SIDES = { left: "Left knee", right: "Right knee", both: "Both knees" };
 
@@ -34,6 +34,7 @@ export async function render(view, page, id) {
           h("dd.notes", null, p.notes || "–"),
         ),
         h("p", null, h("a.button", { href: "#/schedule" }, "Plan a session")),
+        canWrite() ? editForm(p) : null,
       ),
       h(
         "section.card.grow",
@@ -72,6 +73,45 @@ export async function render(view, page, id) {
   ]);
 }
 
+/** "Edit details": the patient's code, name, date of birth, side and notes (PATCH /patients/<id>). */
+function editForm(p) {
+  const code = h("input#pe-code", { value: p.code, required: true, maxLength: 32, pattern: "[A-Za-z0-9_-]+" });
+  const name = h("input#pe-name", { value: p.name, required: true, maxLength: 128 });
+  const dob = h("input#pe-dob", { type: "date", value: p.date_of_birth, required: true });
+  const side = h(
+    "select#pe-side",
+    null,
+    Object.entries(SIDES).map(([v, t]) => option(v, t, v === p.side)),
+  );
+  const notes = h("textarea#pe-notes", { rows: 3, maxLength: 10000 }, p.notes || "");
+  const save = h("button#pe-save.primary", { type: "submit" }, "Save changes");
+  const form = h(
+    "form#patient-edit-form",
+    { "aria-label": "Edit the patient's details" },
+    field("Code", code),
+    field("Name", name),
+    field("Date of birth", dob),
+    field("Affected knee", side),
+    field("Notes", notes),
+    save,
+  );
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    save.disabled = true;
+    try {
+      const body = { code: code.value.trim(), name: name.value.trim(), date_of_birth: dob.value, side: side.value };
+      const updated = await api.patch(`/patients/${p.id}`, { ...body, notes: notes.value });
+      carryBanner("ok", `${updated.code} saved.`);
+      window.dispatchEvent(new HashChangeEvent("hashchange"));
+    } catch (exc) {
+      showError(exc);
+    } finally {
+      save.disabled = false;
+    }
+  });
+  return h("details#patient-edit.more", null, h("summary", null, "Edit details"), form);
+}
+
 async function loadSchedules(page, id, body) {
   const scheds = await api.get("/schedules", { patient_id: id, cancelled: true, limit: 500 });
   const profileIds = [...new Set(scheds.data.map((s) => s.profile_id))];
@@ -90,7 +130,7 @@ async function loadSchedules(page, id, body) {
         h("td", null, s.robot),
         h("td", null, names.get(s.profile_id) || `profile ${s.profile_id}`),
         h("td", null, duration(s.duration_s)),
-        h("td", null, s.status),
+        h("td", null, s.state),
         h("td", null, sessionLinks(sessions[i].data)),
       ),
     ),

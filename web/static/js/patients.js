@@ -1,7 +1,7 @@
 // #/patients: search, the list (archive with a confirm step, restore), and the form to create a patient.
 
 import * as api from "./api.js";
-import { field, h, option, readOnlyCard, showBanner, showError } from "./dom.js";
+import { clipped, field, h, option, readOnlyCard, showBanner, showError } from "./dom.js";
 import { canWrite } from "./state.js";
 
 const SIDES = { left: "Left", right: "Right", both: "Both" };
@@ -51,7 +51,7 @@ export async function render(view, page) {
       "tr",
       { dataset: { patientId: p.id }, class: p.archived ? "archived" : "" },
       h("td", null, h("a", { href: `#/patients/${p.id}` }, p.code)),
-      h("td", null, p.name),
+      h("td", null, clipped(p.name, 40)),
       h("td", null, p.date_of_birth),
       h("td", null, SIDES[p.side] || p.side),
       h("td", null, p.archived ? "archived" : "active"),

@@ -3,7 +3,7 @@
 // feasibility report.
 
 import * as api from "./api.js";
-import { DEG, dateTime, duration, field, h, num, option, readOnlyCard, showBanner } from "./dom.js";
+import { DEG, clipped, dateTime, duration, field, h, num, option, readOnlyCard, showBanner } from "./dom.js";
 import { COLORS, plotFigure } from "./plot.js";
 import { canWrite, carryBanner, config } from "./state.js";
 
@@ -46,7 +46,7 @@ export async function render(view, page) {
       h(
         "tr",
         { dataset: { profileId: p.id } },
-        h("td", null, h("a", { href: `#/profiles/${p.id}` }, p.name)),
+        h("td", null, h("a", { href: `#/profiles/${p.id}` }, clipped(p.name, 40))),
         h("td", null, `v${p.version}`),
         h("td", null, p.rows),
         h("td", null, duration(p.duration_s)),

@@ -365,7 +365,7 @@ export async function render(view, page) {
 }
 
 // A block is drawn at least this tall (rows) so that its text and button stay readable.
-const MIN_BLOCK_ROWS = 1.3;
+const MIN_BLOCK_ROWS = 2;
 
 /**
  * Side-by-side lanes for blocks whose drawn extents overlap (a short session still takes
