@@ -1,6 +1,7 @@
 """Parsing and feasibility of uploaded exercise tables (pure: numpy and controlcore, no database).
 
-``ok`` = within the actuator ranges and joint limits on every row AND no singular row; a singular row is one
+``ok`` = within the actuator ranges and joint limits on every row AND no singular row; ``verdict`` says what
+the robot will do with it (``verdict``); a singular row is one
 where Omega_min < 2 deg or |det J_D| < 0.015 (the thresholds of ``SINGULAR_OMEGA_DEG``/``SINGULAR_DET``).
 Poses the robot cannot be assembled in, angles that look like degrees and malformed tables are refused
 (:class:`Invalid`); out-of-limit and singular tables are stored with ``ok`` false and the reasons in
@@ -84,6 +85,14 @@ def indices(y: Array) -> tuple[Array, Array]:
     return om, det_jd(y)
 
 
+def verdict(within_limits: bool, singular: bool) -> str:
+    """What the robot will do with the profile: "clear" (within every limit, no singular stretch),
+    "evasion" (within every limit, with singular stretches the evader will handle) or "outside_limits"."""
+    if not within_limits:
+        return "outside_limits"
+    return "evasion" if singular else "clear"
+
+
 def feasibility(y: Array, dt_s: float) -> dict[str, Any]:
     """The report stored with a profile (see the module docstring for ``ok``)."""
     ok_rows = kin_within_limits(y)
@@ -105,12 +114,26 @@ def feasibility(y: Array, dt_s: float) -> dict[str, Any]:
         )
     return {
         "ok": bool(ok_rows.all()) and not ranges,
+        "verdict": verdict(bool(ok_rows.all()), bool(ranges)),
         "within_limits": bool(ok_rows.all()),
         "omega_min_deg": float(om.min()),
         "det_jd_min": float(np.abs(det).min()),
         "singular_rows": ranges,
+        "singular_s": [[(a - 1) * dt_s, (b - 1) * dt_s] for a, b in ranges],
         "max_speed": [float(v) for v in speed],
         "problems": problems,
+    }
+
+
+def complete(report: dict[str, Any], dt_s: float) -> dict[str, Any]:
+    """A stored report with ``verdict`` and ``singular_s``, which reports stored before them lack (both follow
+    from the rest)."""
+    if "verdict" in report and "singular_s" in report:
+        return report
+    return {
+        "verdict": verdict(report["within_limits"], bool(report["singular_rows"])),
+        "singular_s": [[(a - 1) * dt_s, (b - 1) * dt_s] for a, b in report["singular_rows"]],
+        **report,
     }
 
 

@@ -1,8 +1,9 @@
 """An in-process cache of profile descriptions: a profile read again costs no database query and no validation.
 
-A stored profile never changes: nothing updates or deletes one (its patient, whose id it keeps, is only
-ever archived; uploading its name again stores a new profile), so its description (``ProfilePublic``) is
-cached by id with no expiry and nothing to invalidate. The cache belongs to one app (``app.state``), since
+A stored profile's tables never change: nothing updates or deletes one (its patient, whose id it keeps, is
+only ever archived; uploading its name again stores a new profile), so its description (``ProfilePublic``)
+is cached by id with no expiry; retiring a profile, the one change its description sees, ``forget``s it.
+The cache belongs to one app (``app.state``), since
 ids are only unique within one database. What it holds stays right unless the database itself is edited
 or replaced behind the running API.
 
@@ -33,6 +34,9 @@ class ProfileCache:
         if len(self._entries) >= self.max_entries:
             self._entries.clear()
         self._entries[profile.id] = profile
+
+    def forget(self, profile_id: int) -> None:
+        self._entries.pop(profile_id, None)
 
     def __len__(self) -> int:
         return len(self._entries)

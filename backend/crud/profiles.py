@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from backend import feasibility as feas
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
+from db.base import utcnow
 from db.models import Patient, Profile, User
 
 VERSION_RETRIES = 3
@@ -47,11 +48,13 @@ def describe_profile(conn: Connection, profile_id: int) -> Row:
 
 
 def list_profiles(
-    conn: Connection, name: str | None, patient_id: int | None, skip: int, limit: int
+    conn: Connection, name: str | None, patient_id: int | None, skip: int, limit: int, retired: bool = False
 ) -> tuple[list[int], int]:
-    """The ids of a page of profiles ordered by name, then version, and how many match in all (a profile
-    never changes: the caller describes each one once, ``backend.profile_cache``)."""
+    """The ids of a page of profiles ordered by name, then version, and how many match in all (retired ones
+    only when ``retired``; the caller describes each one once, ``backend.profile_cache``)."""
     q = select(_T.c.id)
+    if not retired:
+        q = q.where(_T.c.retired_at.is_(None))
     if name is not None:
         q = q.where(_T.c.name == name)
     if patient_id is not None:
@@ -126,6 +129,16 @@ def create_profile(
         except IntegrityError:  # a concurrent upload took this version: try the next
             session.rollback()
     raise Conflict("name", "too many concurrent uploads of this name, try again")
+
+
+def retire_profile(session: Session, actor: User, profile_id: int) -> Profile:
+    """Hide the profile from lists and booking (idempotent); it stays readable for the sessions that used it."""
+    p = get_profile(session, profile_id)
+    if p.retired_at is None:
+        p.retired_at = utcnow()
+        audit.record(session, actor, "retire", "profile", p.id, snapshot(p), {"retired_at": p.retired_at.isoformat()})
+        session.commit()
+    return p
 
 
 def table(profile: Profile, kind: str) -> np.ndarray:

@@ -133,6 +133,8 @@ def _profile_for(session: Session, patient_id: int, profile_id: int) -> Profile:
     profile = session.get(Profile, profile_id)
     if profile is None:
         raise Invalid("profile_id", f"no profile {profile_id}")
+    if profile.retired_at is not None:
+        raise Invalid("profile_id", f"profile {profile_id} ({profile.name} v{profile.version}) is retired")
     if profile.patient_id is not None and profile.patient_id != patient_id:
         raise Invalid("profile_id", f"profile {profile_id} belongs to patient {profile.patient_id}")
     if not profile.feasibility["within_limits"]:

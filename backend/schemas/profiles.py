@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 
 class Feasibility(BaseModel):
     ok: bool = Field(description="within_limits and no singular rows")
+    verdict: Literal["clear", "evasion", "outside_limits"] = Field(
+        description="clear: within every limit, no singular stretch; evasion: within every limit, with singular "
+        "stretches the singularity evader handles; outside_limits: a row breaks a limit"
+    )
+    singular_s: list[list[float]] = Field(description="the singular stretches as [start, end] times [s]")
     within_limits: bool = Field(description="every row inside the actuator ranges and joint limits")
     omega_min_deg: float = Field(description="smallest Omega_min over the table [deg]")
     det_jd_min: float = Field(description="smallest |det J_D| over the table")
@@ -33,6 +39,7 @@ class ProfilePublic(BaseModel):
     feasibility: Feasibility
     created_by: int | None
     created_at: datetime
+    retired_at: datetime | None = Field(default=None, description="set once retired (DELETE)")
 
 
 class ProfilesPublic(BaseModel):

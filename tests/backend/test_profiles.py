@@ -39,8 +39,19 @@ def test_lab_t2_upload_reports_feasibility(therapist, lab_dir):
     assert (p["rows"], p["dt_s"], p["version"], p["has_force"]) == (8001, 0.01, 1, False)
     assert p["duration_s"] == pytest.approx(80.0)
     f = p["feasibility"]
-    assert set(f) == {"ok", "within_limits", "omega_min_deg", "det_jd_min", "singular_rows", "max_speed", "problems"}
+    assert set(f) == {
+        "ok",
+        "verdict",
+        "within_limits",
+        "omega_min_deg",
+        "det_jd_min",
+        "singular_rows",
+        "singular_s",
+        "max_speed",
+        "problems",
+    }
     assert f["ok"] is True and f["within_limits"] is True and f["singular_rows"] == [] and f["problems"] == []
+    assert f["verdict"] == "clear" and f["singular_s"] == []
     assert f["omega_min_deg"] > 2.0 and f["det_jd_min"] > 0.015
     assert f["max_speed"] == [0.0, 0.0, 0.0, 0.0]  # a static pose
 
@@ -65,6 +76,8 @@ def test_lab_t1_has_a_singular_stretch_so_ok_is_false(therapist, viewer, lab_dir
     f = r.json()["feasibility"]
     assert f["within_limits"] is True and f["ok"] is False
     assert f["singular_rows"] == [[1441, 3615]] and f["omega_min_deg"] < 2.0
+    # the robot runs it: within every limit, the evader steers through the stretch (rows 1441-3615 at 0.01 s)
+    assert f["verdict"] == "evasion" and f["singular_s"] == [[pytest.approx(14.40), pytest.approx(36.14)]]
     assert "near a singularity" in f["problems"][0] and "1441-3615" in f["problems"][0]
     assert all(0 < v < 0.05 for v in f["max_speed"])
     plot = viewer.get(f"/profiles/{r.json()['id']}/plot").json()
@@ -99,8 +112,9 @@ def test_same_name_makes_the_next_version_and_list_filters_by_name(therapist, vi
 
 
 def test_profiles_are_immutable(therapist, admin):
+    """No PATCH nor PUT (DELETE retires: test_a_retired_profile_leaves_lists_and_booking_but_stays_readable)."""
     pid = upload(therapist, POSE).json()["id"]
-    for method in ("PATCH", "PUT", "DELETE"):
+    for method in ("PATCH", "PUT"):
         assert therapist.request(method, f"/profiles/{pid}", json={"rows": 1}).status_code == 405
 
 
@@ -201,3 +215,31 @@ def test_roles_and_not_found(server, therapist, viewer):
     assert r.status_code == 404 and r.json()["detail"] == f"force table of profile {pid}: not found"
     r = viewer.get(f"/profiles/{pid}/table", params={"kind": "speed"})
     assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("kind:")
+
+
+def test_a_retired_profile_leaves_lists_and_booking_but_stays_readable(therapist, viewer, admin, lab_dir):
+    name = unique("retire-")
+    pid = upload(therapist, (lab_dir / T2).read_bytes(), name=name).json()["id"]
+    assert [p["id"] for p in viewer.get("/profiles", params={"name": name}).json()["data"]] == [pid]
+    assert viewer.delete(f"/profiles/{pid}").status_code == 403
+    r = therapist.delete(f"/profiles/{pid}")
+    assert r.status_code == 200 and r.json()["retired_at"] is not None, r.text
+    assert viewer.get("/profiles", params={"name": name}).json()["count"] == 0
+    shown = viewer.get("/profiles", params={"name": name, "retired": True}).json()["data"]
+    assert [p["id"] for p in shown] == [pid]
+    assert viewer.get(f"/profiles/{pid}").json()["retired_at"] is not None  # the cached description follows
+    assert therapist.delete(f"/profiles/{pid}").status_code == 200  # idempotent
+    pat = therapist.post(
+        "/patients", json={"code": unique("R"), "name": "R", "date_of_birth": "1970-01-01", "side": "left"}
+    ).json()
+    body = {
+        "patient_id": pat["id"],
+        "profile_id": pid,
+        "robot": "genu-1",
+        "start": "2031-05-05T09:00:00Z",
+        "params": {"gain_adm": [0.01] * 4, "speed_scale": 1.0},
+    }
+    r = therapist.post("/schedules", json=body)
+    assert r.status_code == 422 and "is retired" in r.text, r.text
+    actions = [e["action"] for e in admin.get("/audit", params={"entity": "profile", "entity_id": pid}).json()["data"]]
+    assert actions == ["retire", "create"]

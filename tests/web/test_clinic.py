@@ -391,6 +391,40 @@ def test_a_long_unbroken_name_wraps_or_is_cut_with_a_title(clinic: Clinic, tab: 
     shot(tab, "long-name-patient")
 
 
+# ---------------------------------------------------------------- profiles
+def test_the_demo_t1_is_judged_by_what_the_robot_does_and_a_profile_can_be_retired(
+    clinic: Clinic, tab: Page, lab_dir: Path
+) -> None:
+    tab.login()
+    tab.go("/profiles")
+    tab.tab.fill("#profile-name", "T1-demo")
+    tab.tab.set_input_files("#profile-position", lab_dir / T1_TABLE)
+    tab.tab.click("#profile-submit")
+    expect(tab.tab).to_have_url(re.compile(r"#/profiles/\d+$"), timeout=30_000)
+    pid = int(tab.tab.url.rsplit("/", 1)[1])
+    report = tab.tab.locator("#feasibility")
+    expect(report).to_have_attribute("data-verdict", "evasion")
+    expect(report).to_contain_text("Evader will steer")
+    expect(report).not_to_contain_text("Not feasible")
+    expect(tab.tab.locator("#stretches li")).to_have_text("14.4–36.1 s (rows 1441–3615)")
+    tab.tab.wait_for_function("Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")
+    shot(tab, "profile-verdict")
+    tab.go("/profiles")
+    row = tab.tab.locator(f"#profile-list tr[data-profile-id='{pid}']")
+    expect(row.locator("[data-verdict]")).to_have_text("evader")
+    row.locator("[data-testid=retire]").click()
+    row.locator("[data-testid=retire]").click()
+    tab.banner("ok", "T1-demo v1 retired")
+    expect(row).to_have_count(0)
+    tab.go("/profiles")
+    expect(tab.tab.locator("#profile-list")).to_contain_text("T1-short")
+    expect(tab.tab.locator(f"#profile-list tr[data-profile-id='{pid}']")).to_have_count(0)
+    tab.go("/schedule")
+    tab.tab.select_option("#s-patient", str(clinic.patient))
+    assert not any("T1-demo" in o for o in tab.tab.locator("#s-profile option").all_inner_texts())
+    assert clinic.stack.api.get(f"/profiles/{pid}").json()["retired_at"] is not None
+
+
 def test_the_public_stop_is_rate_limited_per_address(clinic: Clinic) -> None:
     url = f"{clinic.stack.url}/api/v1/robots"
     assert httpx.post(f"{url}/not-a-robot/estop-public").status_code == 404

@@ -272,8 +272,10 @@ def test_the_t1_preview_shades_its_singular_stretch(page: Page, lab_dir: Path) -
     expect(tab).to_have_url(re.compile(r"#/profiles/\d+$"), timeout=30_000)
     page.stack.records["profile"] = int(tab.url.rsplit("/", 1)[1])
     tab.wait_for_function("Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")
-    page.banner("warn", "NOT feasible", "singularity")
-    expect(tab.locator("#feasibility")).to_have_class(re.compile(r"\bwarn\b"))
+    # within every limit: its singular stretch is one the evader steers through, given in seconds and rows
+    page.banner("ok", "singularity evader will steer through 1 singular stretch")
+    expect(tab.locator("#feasibility")).to_have_attribute("data-verdict", "evasion")
+    expect(tab.locator("#stretches li")).to_have_text(re.compile(r"^\d+\.\d–\d+\.\d s \(rows \d+–\d+\)$"))
     for plot in ("#plot-xm", "#plot-zm", "#plot-theta", "#plot-psi", "#plot-force", "#plot-det"):
         expect(tab.locator(plot)).to_be_visible()
     page.shot("profile-preview")

@@ -1,5 +1,6 @@
-"""Exercise profiles: therapists upload, any role reads. A profile is immutable: there is no PATCH, PUT or
-DELETE; uploading the same ``name`` again stores the next version."""
+"""Exercise profiles: therapists upload and retire, any role reads. A profile's tables are immutable: there is
+no PATCH or PUT, uploading the same ``name`` again stores the next version, and DELETE retires (hides from
+lists and booking, kept for the sessions that used it)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import anyio
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile, status
 from sqlalchemy import Connection, Row
 
+from backend import feasibility as feas
 from backend.crud import profiles as crud
 from backend.crud.errors import TooLarge
 from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
@@ -42,16 +44,23 @@ def public(p: Profile | Row, has_force: bool) -> ProfilePublic:
         duration_s=crud.duration_s(p),
         dt_s=p.dt_s,
         has_force=has_force,
-        feasibility=p.feasibility,
+        feasibility=feas.complete(p.feasibility, p.dt_s),
         created_by=p.created_by,
         created_at=p.created_at,
+        retired_at=p.retired_at,
     )
 
 
 def _page(
-    conn: Connection, cache: ProfileCache, name: str | None, patient_id: int | None, skip: int, limit: int
+    conn: Connection,
+    cache: ProfileCache,
+    name: str | None,
+    patient_id: int | None,
+    skip: int,
+    limit: int,
+    retired: bool,
 ) -> ProfilesPublic:
-    ids, count = crud.list_profiles(conn, name, patient_id, skip, limit)
+    ids, count = crud.list_profiles(conn, name, patient_id, skip, limit, retired)
     if missing := [i for i in ids if cache.get(i) is None]:
         for row in crud.describe_profiles(conn, missing):
             cache.put(public(row, row.has_force))
@@ -73,8 +82,9 @@ async def list_profiles(
     patient_id: Annotated[Id | None, Query()] = None,
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    retired: Annotated[bool, Query(description="include retired profiles")] = False,
 ) -> ProfilesPublic:
-    return await in_thread(request, _page, request.app.state.profile_cache, name, patient_id, skip, limit)
+    return await in_thread(request, _page, request.app.state.profile_cache, name, patient_id, skip, limit, retired)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -104,6 +114,14 @@ async def get_profile(request: Request, _: ReaderUser, profile_id: Id) -> Profil
         described = await in_thread(request, _one, profile_id)
         cache.put(described)
     return described
+
+
+@router.delete("/{profile_id}")
+def retire_profile(request: Request, session: SessionDep, user: TherapistUser, profile_id: Id) -> ProfilePublic:
+    """Retire the profile: hidden from lists and booking, still readable (and its sessions with it)."""
+    p = crud.retire_profile(session, user, profile_id)
+    request.app.state.profile_cache.forget(p.id)
+    return public(p, p.force is not None)
 
 
 @router.get("/{profile_id}/table")

@@ -7,6 +7,24 @@ import { DEG, clipped, dateTime, duration, field, h, num, option, readOnlyCard, 
 import { COLORS, plotFigure } from "./plot.js";
 import { canWrite, carryBanner, config } from "./state.js";
 
+/** "12.3–14.5 s (rows 1231–1451)" for each singular stretch of report `f`. */
+export function stretches(f) {
+  return f.singular_rows.map(
+    ([a, b], i) => `${num(f.singular_s[i][0], 1)}–${num(f.singular_s[i][1], 1)} s (rows ${a}–${b})`,
+  );
+}
+
+/** The verdict of report `f` in a therapist's words: [tag class, short word, sentence]. */
+export function verdictWords(f) {
+  const n = f.singular_rows.length;
+  if (f.verdict === "clear") return ["ok", "clear", "Within every limit, no singular stretch."];
+  if (f.verdict === "evasion") {
+    const what = `${n} singular stretch${n === 1 ? "" : "es"}`;
+    return ["info", "evader", `Within every limit; the singularity evader will steer through ${what}.`];
+  }
+  return ["warn", "outside limits", "A row breaks the robot's limits: it cannot be booked."];
+}
+
 export async function render(view, page) {
   const body = h("tbody", null, h("tr", null, h("td.muted", { colSpan: 8 }, "Loading…")));
   const list = h(
@@ -51,18 +69,44 @@ export async function render(view, page) {
         h("td", null, p.rows),
         h("td", null, duration(p.duration_s)),
         h("td", null, p.has_force ? "yes" : "no"),
-        h("td", null, p.feasibility.ok ? h("span.tag.ok", null, "ok") : h("span.tag.warn", null, "not feasible")),
+        h("td", null, verdictTag(p.feasibility)),
         h("td", null, p.patient_id === null ? "any" : codes.get(p.patient_id) || `#${p.patient_id}`),
         h(
           "td.actions",
           null,
           h("a.button.small", { href: `#/profiles/${p.id}` }, "Preview"),
           h("a.button.small", { href: `#/rehearse/${p.id}` }, "Rehearse"),
+          canWrite() ? retireButton(p) : null,
         ),
       ),
     ),
   );
   if (!rows.length) body.append(h("tr", null, h("td.muted", { colSpan: 8 }, "No profile yet: upload one.")));
+}
+
+function verdictTag(f) {
+  const [cls, word, sentence] = verdictWords(f);
+  return h(`span.tag.${cls}`, { title: sentence, dataset: { verdict: f.verdict } }, word);
+}
+
+/** Retire (DELETE): a second click confirms; the row goes, the profile stays for its sessions. */
+function retireButton(p) {
+  const b = h("button.small.danger-quiet", { type: "button", dataset: { testid: "retire" } }, "Retire");
+  b.addEventListener("click", async () => {
+    if (b.dataset.armed !== "yes") {
+      b.dataset.armed = "yes";
+      b.textContent = "Yes, retire it";
+      return;
+    }
+    try {
+      await api.del(`/profiles/${p.id}`);
+      showBanner("ok", `${p.name} v${p.version} retired: hidden from lists and booking, kept for its sessions.`);
+      b.closest("tr").remove();
+    } catch (exc) {
+      showBanner("error", exc.detail || String(exc));
+    }
+  });
+  return b;
 }
 
 function uploadForm(patients) {
@@ -111,8 +155,9 @@ function uploadForm(patients) {
     try {
       const p = await api.postForm("/profiles", data);
       const f = p.feasibility;
-      if (f.ok) carryBanner("ok", `Uploaded ${p.name} v${p.version}: ${p.rows} rows, feasible.`);
-      else carryBanner("warn", `Uploaded ${p.name} v${p.version}, but it is NOT feasible:`, f.problems);
+      const [cls, , sentence] = verdictWords(f);
+      const kind = cls === "warn" ? "warn" : "ok";
+      carryBanner(kind, `Uploaded ${p.name} v${p.version} (${p.rows} rows): ${sentence}`, stretches(f));
       location.hash = `#/profiles/${p.id}`;
     } catch (exc) {
       showBanner("error", `Upload refused: ${exc.detail || exc}`);
@@ -136,13 +181,14 @@ export async function renderPreview(view, page, id) {
   const detLim = cfg.det_jd_lim;
   const f = p.feasibility;
   const shaded = rowRanges(d.singular_rows, d.t);
+  const [cls, , sentence] = verdictWords(f);
   const report = h(
     "div#feasibility",
-    { class: f.ok ? "report ok" : "report warn", role: "status" },
-    h("strong", null, f.ok ? "Feasible" : "Not feasible"),
-    f.ok
-      ? h("span", null, ": inside the robot's limits, no singular stretch.")
-      : h("ul", null, f.problems.map((t) => h("li", null, t))),
+    { class: `report ${cls}`, role: "status", dataset: { verdict: f.verdict } },
+    h("strong", null, { clear: "Clear", evasion: "Evader will steer", outside_limits: "Outside limits" }[f.verdict]),
+    h("span", null, `: ${sentence}`),
+    f.singular_rows.length ? h("ul#stretches", null, stretches(f).map((t) => h("li", null, t))) : null,
+    f.within_limits ? null : h("ul", null, f.problems.map((t) => h("li", null, t))),
   );
   const facts = h(
     "dl.facts",

@@ -411,7 +411,7 @@ function planForm(robots, patients, profiles, planned) {
   // the chosen patient's own profiles, then the lab's templates (profiles of no patient)
   const listProfiles = () => {
     const pid = Number(patient.value);
-    const label = (p) => `${p.name} v${p.version} (${duration(p.duration_s)})${p.feasibility.ok ? "" : " ⚠"}`;
+    const label = (p) => `${p.name} v${p.version} (${duration(p.duration_s)})${p.feasibility.within_limits ? "" : " ⚠"}`;
     const sorted = [...profiles].sort((a, b) => a.name.localeCompare(b.name) || b.version - a.version);
     const own = sorted.filter((p) => pid && p.patient_id === pid);
     const templates = sorted.filter((p) => p.patient_id === null);
@@ -445,7 +445,7 @@ function planForm(robots, patients, profiles, planned) {
     { "aria-labelledby": "plan-title" },
     h("h2#plan-title", null, "Plan a session"),
     field("Patient", patient),
-    field("Profile", profile, "⚠ marks a profile that is not feasible"),
+    field("Profile", profile, "⚠ marks a profile outside the robot's limits"),
     field("Robot", robot),
     field("Start (date and time)", start, "Or click an empty slot in the calendar"),
     h(
