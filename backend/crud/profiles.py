@@ -151,17 +151,21 @@ def table(profile: Profile, kind: str) -> np.ndarray:
 
 def plot(profile: Profile) -> dict[str, Any]:
     """JSON series for the web page: time, the four DOF, force (if any), Omega_min and the singular ranges."""
-    y = table(profile, "position")
+    f = table(profile, "force") if profile.force is not None else None
+    return plot_tables(table(profile, "position"), f, profile.dt_s, profile.feasibility["singular_rows"])
+
+
+def plot_tables(y: np.ndarray, f: np.ndarray | None, dt_s: float, singular_rows: list[list[int]]) -> dict[str, Any]:
+    """``plot`` of tables not (yet) stored: the upload's check."""
     om, det = feas.indices(y)
     out: dict[str, Any] = {
-        "t": (np.arange(profile.rows) * profile.dt_s).tolist(),
+        "t": (np.arange(len(y)) * dt_s).tolist(),
         **{c: y[:, i].tolist() for i, c in enumerate(feas.POSE_COLUMNS)},
         "force": None,
         "omega_min_deg": om.tolist(),
         "det_jd": det.tolist(),
-        "singular_rows": profile.feasibility["singular_rows"],
+        "singular_rows": singular_rows,
     }
-    if profile.force is not None:
-        f = table(profile, "force")
+    if f is not None:
         out["force"] = {c: f[:, i].tolist() for i, c in enumerate(feas.FORCE_COLUMNS)}
     return out

@@ -64,3 +64,14 @@ class ProfilePlot(BaseModel):
     omega_min_deg: list[float]
     det_jd: list[float]
     singular_rows: list[list[int]]
+
+
+class ProfileCheck(BaseModel):
+    """An upload checked and plotted, not stored (``POST /profiles/check``)."""
+
+    rows: int
+    dt_s: float
+    duration_s: float
+    has_force: bool
+    feasibility: Feasibility
+    plot: ProfilePlot

@@ -243,3 +243,19 @@ def test_a_retired_profile_leaves_lists_and_booking_but_stays_readable(therapist
     assert r.status_code == 422 and "is retired" in r.text, r.text
     actions = [e["action"] for e in admin.get("/audit", params={"entity": "profile", "entity_id": pid}).json()["data"]]
     assert actions == ["retire", "create"]
+
+
+def test_the_check_previews_an_upload_and_stores_nothing(therapist, viewer, admin, lab_dir):
+    before = counts(admin)
+    files = {"position": ("t1.txt", (lab_dir / T1).read_bytes())}
+    r = therapist.post("/profiles/check", files=files, data={"dt_s": "0.01"}, timeout=30.0)
+    assert r.status_code == 200, r.text
+    c = r.json()
+    assert (c["rows"], c["has_force"], c["duration_s"]) == (4755, False, pytest.approx(47.54))
+    assert c["feasibility"]["verdict"] == "evasion" and c["feasibility"]["singular_rows"] == [[1441, 3615]]
+    assert len(c["plot"]["t"]) == len(c["plot"]["omega_min_deg"]) == 4755
+    assert min(c["plot"]["omega_min_deg"][1440:3615]) < 2.0
+    bad = therapist.post("/profiles/check", files={"position": ("p.txt", POSE + "0.1 0.2 abc 0.3\n")})
+    assert bad.status_code == 422 and "row 2" in bad.json()["detail"][0]["msg"], bad.text
+    assert viewer.post("/profiles/check", files=files).status_code == 403
+    assert counts(admin) == before

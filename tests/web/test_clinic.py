@@ -400,6 +400,18 @@ def test_the_demo_t1_is_judged_by_what_the_robot_does_and_a_profile_can_be_retir
     tab.tab.fill("#profile-name", "T1-demo")
     tab.tab.set_input_files("#profile-position", lab_dir / T1_TABLE)
     tab.tab.click("#profile-submit")
+    # the check and its plots first, nothing stored; Discard goes back, then Save stores it
+    expect(tab.tab.locator("#preview-note")).to_contain_text("Not saved yet", timeout=30_000)
+    expect(tab.tab.locator("#feasibility")).to_have_attribute("data-verdict", "evasion")
+    tab.tab.wait_for_function("Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")
+    shot(tab, "profile-check")
+    assert clinic.stack.api.get("/profiles", params={"name": "T1-demo"}).json()["count"] == 0
+    tab.tab.click("#profile-discard")
+    expect(tab.tab.locator("#profile-list")).to_be_visible()
+    tab.tab.fill("#profile-name", "T1-demo")
+    tab.tab.set_input_files("#profile-position", lab_dir / T1_TABLE)
+    tab.tab.click("#profile-submit")
+    tab.tab.click("#profile-save")
     expect(tab.tab).to_have_url(re.compile(r"#/profiles/\d+$"), timeout=30_000)
     pid = int(tab.tab.url.rsplit("/", 1)[1])
     report = tab.tab.locator("#feasibility")

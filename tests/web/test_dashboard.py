@@ -268,7 +268,10 @@ def test_the_t1_preview_shades_its_singular_stretch(page: Page, lab_dir: Path) -
     page.go("/profiles")
     tab.fill("#profile-name", "T1")
     tab.set_input_files("#profile-position", lab_dir / T1_TABLE)
-    tab.click("#profile-submit")
+    tab.click("#profile-submit")  # checked and previewed, not stored yet
+    expect(tab.locator("#preview-note")).to_contain_text("Not saved yet", timeout=30_000)
+    expect(tab.locator("#feasibility")).to_have_attribute("data-verdict", "evasion")
+    tab.click("#profile-save")
     expect(tab).to_have_url(re.compile(r"#/profiles/\d+$"), timeout=30_000)
     page.stack.records["profile"] = int(tab.url.rsplit("/", 1)[1])
     tab.wait_for_function("Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")

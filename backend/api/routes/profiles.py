@@ -16,7 +16,7 @@ from backend.crud.errors import TooLarge
 from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.profile_cache import ProfileCache
 from backend.schemas.common import DB_INT_MAX, Id
-from backend.schemas.profiles import ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
+from backend.schemas.profiles import ProfileCheck, ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS
 from db.models import Profile
 
@@ -104,6 +104,32 @@ async def create_profile(
         crud.create_profile, session, user, name, position_raw, force_raw, dt_s, patient_id
     )
     return public(p, p.force is not None)
+
+
+def _check(position_raw: bytes, force_raw: bytes | None, dt_s: float) -> ProfileCheck:
+    y, f, report = crud.tables(position_raw, force_raw, dt_s)
+    return ProfileCheck(
+        rows=len(y),
+        dt_s=dt_s,
+        duration_s=(len(y) - 1) * dt_s,
+        has_force=f is not None,
+        feasibility=report,
+        plot=crud.plot_tables(y, f, dt_s, report["singular_rows"]),
+    )
+
+
+@router.post("/check")
+async def check_profile(
+    _: TherapistUser,
+    position: Annotated[UploadFile, File(description="as for POST /profiles")],
+    force: Annotated[UploadFile | None, File()] = None,
+    dt_s: Annotated[float, Form(gt=0, le=1.0, description="control period [s]")] = 0.01,
+) -> ProfileCheck:
+    """The upload's check and plots without storing anything: the preview before "Save" (POST /profiles).
+    The same 422/413 as the upload."""
+    position_raw = await _read("position", position)
+    force_raw = await _read("force", force) if force is not None else None
+    return await anyio.to_thread.run_sync(_check, position_raw, force_raw, dt_s)
 
 
 @router.get("/{profile_id}")

@@ -52,9 +52,19 @@ export async function render(view, page) {
       ),
     ),
   );
-  const patients = await api.get("/patients", { limit: 500 });
+  const [patients, cfg] = await Promise.all([api.get("/patients", { limit: 500 }), config()]);
   const codes = new Map(patients.data.map((p) => [p.id, p.code]));
-  const side = canWrite() ? uploadForm(patients.data) : readOnlyCard("Upload a profile", "upload profiles");
+  // a checked upload is previewed in place of the page, with Save (stores it) and Discard (back to the list)
+  const onChecked = (c, data) => {
+    const saveBtn = h("button#profile-save.primary", { type: "button" }, "Save");
+    saveBtn.addEventListener("click", () => save(data, saveBtn));
+    const discard = h("button#profile-discard.quiet", { type: "button" }, "Discard");
+    discard.addEventListener("click", () => window.dispatchEvent(new HashChangeEvent("hashchange")));
+    view.replaceChildren();
+    view.className = "page-preview";
+    showPreview(view, page, c, c.plot, cfg, [saveBtn, discard], "Not saved yet: check the plots, then Save.");
+  };
+  const side = canWrite() ? uploadForm(patients.data, onChecked) : readOnlyCard("Upload a profile", "upload profiles");
   view.append(h("div.columns", null, list, side));
   const res = await api.get("/profiles", { limit: 500 });
   if (!page.alive) return;
@@ -109,7 +119,7 @@ function retireButton(p) {
   return b;
 }
 
-function uploadForm(patients) {
+function uploadForm(patients, onChecked) {
   const name = h("input#profile-name", { required: true, maxLength: 128, autocomplete: "off" });
   const position = h("input#profile-position", { type: "file", required: true, accept: ".txt,.csv,.dat,text/*" });
   const force = h("input#profile-force", { type: "file", accept: ".txt,.csv,.dat,text/*" });
@@ -127,7 +137,7 @@ function uploadForm(patients) {
     option("", "any patient"),
     patients.map((p) => option(p.id, `${p.code} · ${p.name}`)),
   );
-  const submit = h("button#profile-submit.primary", { type: "submit" }, "Upload and check");
+  const submit = h("button#profile-submit.primary", { type: "submit" }, "Check");
   const form = h(
     "form#profile-upload.card.side",
     { "aria-labelledby": "upload-title" },
@@ -150,23 +160,35 @@ function uploadForm(patients) {
     if (force.files.length) data.append("force", force.files[0]);
     data.append("dt_s", dt.value);
     if (patient.value) data.append("patient_id", patient.value);
+    const check = new FormData();
+    for (const k of ["position", "force", "dt_s"]) if (data.has(k)) check.append(k, data.get(k));
     submit.disabled = true;
     submit.textContent = "Checking…";
     try {
-      const p = await api.postForm("/profiles", data);
-      const f = p.feasibility;
-      const [cls, , sentence] = verdictWords(f);
-      const kind = cls === "warn" ? "warn" : "ok";
-      carryBanner(kind, `Uploaded ${p.name} v${p.version} (${p.rows} rows): ${sentence}`, stretches(f));
-      location.hash = `#/profiles/${p.id}`;
+      const c = await api.postForm("/profiles/check", check);
+      onChecked({ ...c, name: name.value.trim(), version: null, created_at: null }, data);
     } catch (exc) {
       showBanner("error", `Upload refused: ${exc.detail || exc}`);
     } finally {
       submit.disabled = false;
-      submit.textContent = "Upload and check";
+      submit.textContent = "Check";
     }
   });
   return form;
+}
+
+/** Store the checked upload (POST /profiles) and open its page. */
+async function save(data, button) {
+  button.disabled = true;
+  try {
+    const p = await api.postForm("/profiles", data);
+    const [kind, , sentence] = verdictWords(p.feasibility);
+    carryBanner(kind === "warn" ? "warn" : "ok", `Saved ${p.name} v${p.version} (${p.rows} rows): ${sentence}`);
+    location.hash = `#/profiles/${p.id}`;
+  } catch (exc) {
+    showBanner("error", `Upload refused: ${exc.detail || exc}`);
+    button.disabled = false;
+  }
 }
 
 /** [first, last] 1-based rows to [t_first, t_last] in s. */
@@ -177,6 +199,16 @@ function rowRanges(rows, t) {
 export async function renderPreview(view, page, id) {
   const [p, d, cfg] = await Promise.all([api.get(`/profiles/${id}`), api.get(`/profiles/${id}/plot`), config()]);
   if (!page.alive) return;
+  const buttons = [
+    h("a.button", { href: `#/rehearse/${p.id}` }, "Rehearse on the simulator"),
+    h("a.button", { href: "#/schedule" }, "Plan a session"),
+    h("a.button.quiet", { href: "#/profiles" }, "All profiles"),
+  ];
+  showPreview(view, page, p, d, cfg, buttons, p.retired_at ? `Retired ${dateTime(p.retired_at)}.` : null);
+}
+
+/** The profile `p` (stored, or checked and not saved: version null) with its plot series `d`. */
+function showPreview(view, page, p, d, cfg, buttons, note) {
   const omegaLim = cfg.omega_lim_deg;
   const detLim = cfg.det_jd_lim;
   const f = p.feasibility;
@@ -212,8 +244,7 @@ export async function renderPreview(view, page, id) {
       `${num(f.max_speed[0], 3)}, ${num(f.max_speed[1], 3)} m/s; `,
       `${num(f.max_speed[2] * DEG, 1)}, ${num(f.max_speed[3] * DEG, 1)} deg/s`,
     ),
-    h("dt", null, "Uploaded"),
-    h("dd", null, dateTime(p.created_at)),
+    p.created_at ? [h("dt", null, "Uploaded"), h("dd", null, dateTime(p.created_at))] : null,
   );
   const dofs = [
     ["xm", "xm", "mm", 1000],
@@ -256,16 +287,11 @@ export async function renderPreview(view, page, id) {
       h(
         "section.card.side",
         { "aria-labelledby": "preview-title" },
-        h("h1#preview-title", null, `${p.name} v${p.version}`),
+        h("h1#preview-title", null, p.version === null ? `${p.name} (new)` : `${p.name} v${p.version}`),
+        note ? h("p#preview-note.note", null, note) : null,
         report,
         facts,
-        h(
-          "p.buttons",
-          null,
-          h("a.button", { href: `#/rehearse/${p.id}` }, "Rehearse on the simulator"),
-          h("a.button", { href: "#/schedule" }, "Plan a session"),
-          h("a.button.quiet", { href: "#/profiles" }, "All profiles"),
-        ),
+        h("p.buttons", null, buttons),
       ),
       h(
         "section.card.grow",
