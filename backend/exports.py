@@ -9,7 +9,8 @@ from __future__ import annotations
 import html
 import io
 import json
-from datetime import datetime
+import math
+from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
@@ -78,9 +79,22 @@ def _iso(t: datetime | None) -> str | None:
     return None if t is None else t.isoformat()
 
 
-def csv_bytes(lines: list[str]) -> bytes:
-    """The LOG_COLUMNS header and every stored line, as the core wrote them (UTF-8, ``\\n`` endings)."""
-    return ("\n".join([",".join(LOG_COLUMNS), *lines]) + "\n").encode()
+CSV_TIME_COLUMNS = ["t_from_start_s", "time_utc"]
+"""Before the core's columns: the time from the first tick [s] and its UTC time (the session's start plus
+that), since the core's ``t_s`` counts from the core's own start."""
+
+
+def csv_bytes(lines: list[str], started_at: datetime | None) -> bytes:
+    """CSV_TIME_COLUMNS and the LOG_COLUMNS header, then every stored line as the core wrote it, behind its
+    two times (UTF-8, ``\\n`` endings)."""
+    out = [",".join([*CSV_TIME_COLUMNS, *LOG_COLUMNS])]
+    if lines:
+        t0 = float(lines[0].split(",", 2)[1])
+        for line in lines:
+            dt = float(line.split(",", 2)[1]) - t0
+            when = "" if started_at is None else (started_at + timedelta(seconds=dt)).isoformat(timespec="milliseconds")
+            out.append(f"{dt:.3f},{when},{line}")
+    return ("\n".join(out) + "\n").encode()
 
 
 def json_bytes(meta: dict[str, Any], lines: list[str]) -> bytes:
@@ -150,13 +164,19 @@ def _figure(rows: int) -> tuple[Any, Any]:
 def _plots(d: dict[str, np.ndarray]) -> list[str]:
     """The report's four plots as inline SVG, from ``records.decimated`` samples; time from the first tick [s]."""
     t = d["t_s"] - d["t_s"][0] if len(d["t_s"]) else d["t_s"]
-    labels = ("x_m [m]", "z_m [m]", "θ [rad]", "ψ [rad]")
+    labels = ("x_m", "z_m", "θ", "ψ")
+    shown = (
+        "anterior-posterior x_m [mm]",
+        "vertical z_m [mm]",
+        "flexion tilt θ [deg]",
+        "knee rotation ψ [deg]",
+    )
 
     fig, axes = _figure(4)
     for i, ax in enumerate(axes):
-        ax.plot(t, d["y_ref"][:, i], color="0.6", lw=1, ls="--", label="reference")
-        ax.plot(t, d["y"][:, i], color="C0", lw=1, label="measured")
-        ax.set_ylabel(labels[i])
+        ax.plot(t, d["y_ref"][:, i] * TO_SHOWN[i], color="0.6", lw=1, ls="--", label="reference")
+        ax.plot(t, d["y"][:, i] * TO_SHOWN[i], color="C0", lw=1, label="measured")
+        ax.set_ylabel(shown[i], fontsize="small")
     axes[0].set_title("Range of motion")
     axes[0].legend(loc="upper right", fontsize="small")
     axes[-1].set_xlabel("time [s]")
@@ -184,23 +204,48 @@ def _plots(d: dict[str, np.ndarray]) -> list[str]:
 
     fig, (ax_m, ax_rad) = _figure(2)
     for i in (0, 1):
-        ax_m.plot(t, d["tracking_err"][:, i], lw=1, label=labels[i].split()[0])
+        ax_m.plot(t, d["tracking_err"][:, i] * TO_SHOWN[i], lw=1, label=labels[i].split()[0])
     for i in (2, 3):
-        ax_rad.plot(t, d["tracking_err"][:, i], lw=1, label=labels[i].split()[0])
-    ax_m.set_title("Tracking error y - y_ref")
-    ax_m.set_ylabel("[m]")
-    ax_rad.set_ylabel("[rad]")
+        ax_rad.plot(t, d["tracking_err"][:, i] * TO_SHOWN[i], lw=1, label=labels[i].split()[0])
+    ax_m.set_title("Off the planned movement (tracking error y - y_ref)")
+    ax_m.set_ylabel("[mm]")
+    ax_rad.set_ylabel("[deg]")
     ax_rad.set_xlabel("time [s]")
     for ax in (ax_m, ax_rad):
         ax.legend(loc="upper right", fontsize="small")
     return [rom, force, omega, _svg(fig)]
 
 
+TO_SHOWN = (1000.0, 1000.0, 180.0 / math.pi, 180.0 / math.pi)
+"""Per DOF, SI (m, m, rad, rad) to the therapist's units (mm, mm, deg, deg)."""
+PER_DOF = ("rom", "rom_range", "tracking_rms", "tracking_max")
+
+
+def _shown(key: str, v: Any) -> Any:
+    """A summary value in the therapist's units: per-DOF values (or [min, max] pairs) in mm and deg."""
+    if key not in PER_DOF or v is None:
+        return v
+
+    def scaled(x: Any, i: int) -> Any:
+        if x is None:
+            return None
+        return [y * TO_SHOWN[i] for y in x] if isinstance(x, list) else x * TO_SHOWN[i]
+
+    if isinstance(v, dict):  # {"xm": [min, max], ...} in DOF order
+        return {k: scaled(x, i) for i, (k, x) in enumerate(v.items())}
+    return [scaled(x, i) for i, x in enumerate(v)]
+
+
+def _when(iso: str | None) -> str | None:
+    """An ISO time as "2026-12-18 23:36:05 UTC" (the report does not know the reader's time zone)."""
+    return None if iso is None else datetime.fromisoformat(iso).strftime("%Y-%m-%d %H:%M:%S UTC")
+
+
 def _cell(v: Any) -> str:
     if v is None:
         return "–"
     if isinstance(v, float):
-        return f"{v:.6g}"
+        return f"{v:.1f}" if abs(v) >= 10 else f"{v:.3g}"
     if isinstance(v, list):
         return ", ".join(_cell(x) for x in v)
     if isinstance(v, dict):
@@ -222,8 +267,8 @@ def _table(rows: list[tuple[str, Any]]) -> str:
 SUMMARY_LABELS = (
     ("ticks", "ticks"),
     ("duration_s", "duration [s]"),
-    ("rom", "range of motion [min, max] (m, m, rad, rad)"),
-    ("rom_range", "range of motion: max - min (m, m, rad, rad)"),
+    ("rom", "range of motion [min, max] (mm, mm, deg, deg)"),
+    ("rom_range", "range of motion: max - min (mm, mm, deg, deg)"),
     ("force_peak_n", "interaction force peak [N]"),
     ("force_mean_n", "interaction force mean [N]"),
     ("torque_peak_nm", "interaction torque peak [N·m]"),
@@ -232,8 +277,8 @@ SUMMARY_LABELS = (
     ("sing_pin_time_s", "singularity pin [s]"),
     ("omega_min_deg_min", "least Ω_min [deg]"),
     ("det_jd_min", "least |det J_D|"),
-    ("tracking_rms", "tracking error RMS (m, m, rad, rad)"),
-    ("tracking_max", "tracking error max |y - y_ref| (m, m, rad, rad)"),
+    ("tracking_rms", "off the planned movement, RMS (mm, mm, deg, deg)"),
+    ("tracking_max", "off the planned movement, max |y - y_ref| (mm, mm, deg, deg)"),
 )
 
 _STYLE = """
@@ -255,8 +300,8 @@ def report_html(meta: dict[str, Any], record: records.Record, summary: dict[str,
         ("profile", f"{meta['profile_name']} v{meta['profile_version']}"),
         ("robot", meta["robot"]),
         ("therapist", meta["therapist"]),
-        ("started", meta["started_at"]),
-        ("ended", meta["ended_at"]),
+        ("started", _when(meta["started_at"])),
+        ("ended", _when(meta["ended_at"])),
         ("outcome", meta["outcome"]),
         ("fault", meta["fault"]),
         ("record", _record_state(meta)),
@@ -267,7 +312,7 @@ def report_html(meta: dict[str, Any], record: records.Record, summary: dict[str,
         f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>{title}</title>'
         f"<style>{_STYLE}</style></head><body><h1>{title}</h1>"
         f"<h2>Session</h2>{_table(session_rows)}"
-        f"<h2>Summary</h2>{_table([(label, summary[key]) for key, label in SUMMARY_LABELS])}"
+        f"<h2>Summary</h2>{_table([(label, _shown(key, summary[key])) for key, label in SUMMARY_LABELS])}"
         f"<h2>Plots</h2>{plots}</body></html>\n"
     )
     return page.encode()

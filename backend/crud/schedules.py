@@ -136,7 +136,12 @@ def _profile_for(session: Session, patient_id: int, profile_id: int) -> Profile:
     if profile.retired_at is not None:
         raise Invalid("profile_id", f"profile {profile_id} ({profile.name} v{profile.version}) is retired")
     if profile.patient_id is not None and profile.patient_id != patient_id:
-        raise Invalid("profile_id", f"profile {profile_id} belongs to patient {profile.patient_id}")
+        owner = session.get(Patient, profile.patient_id)
+        raise Invalid(
+            "profile_id",
+            f"profile {profile.name} v{profile.version} is made for patient {owner.code if owner else '?'}, "
+            f"not for {patient.code}: use a lab template or one of {patient.code}'s profiles",
+        )
     if not profile.feasibility["within_limits"]:
         raise Invalid(
             "profile_id", f"profile {profile_id} leaves the robot's limits: {profile.feasibility['problems'][0]}"

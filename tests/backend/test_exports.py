@@ -11,6 +11,7 @@ import io
 import itertools
 import json
 import math
+import re
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 
@@ -186,9 +187,18 @@ def test_csv_export_is_every_stored_line_under_the_log_header(viewer, synthetic)
     assert r.headers["content-type"].startswith("text/csv")
     assert r.headers["content-disposition"] == f'attachment; filename="genu-session-{synthetic["id"]}.csv"'
     lines = r.text.splitlines()
-    assert lines[0].split(",") == LOG_COLUMNS
-    assert lines[1:] == SYNTHETIC and len(lines) == N + 1
-    assert float(lines[1 + 500].split(",")[COL["wrench_fz"]]) == 12.0
+    assert lines[0].split(",") == ["t_from_start_s", "time_utc", *LOG_COLUMNS]
+    assert [ln.split(",", 2)[2] for ln in lines[1:]] == SYNTHETIC and len(lines) == N + 1
+    assert float(lines[1 + 500].split(",")[2 + COL["wrench_fz"]]) == 12.0
+    # time from 0 and the absolute time beside the core's own clock
+    t0 = float(SYNTHETIC[0].split(",")[COL["t_s"]])
+    first, later = lines[1].split(","), lines[1 + 500].split(",")
+    assert first[0] == "0.000" and float(later[0]) == pytest.approx(float(later[2 + COL["t_s"]]) - t0, abs=1e-3)
+    started = datetime.fromisoformat(viewer.get(f"/sessions/{synthetic['id']}").json()["started_at"])
+    assert datetime.fromisoformat(first[1]) == started.replace(microsecond=started.microsecond // 1000 * 1000)
+    assert datetime.fromisoformat(later[1]) - datetime.fromisoformat(first[1]) == pytest.approx(
+        timedelta(seconds=float(later[0])), abs=timedelta(milliseconds=2)
+    )
 
 
 def test_json_export_has_numbers_nulls_and_the_session(viewer, synthetic):
@@ -256,7 +266,13 @@ def test_report_is_one_self_contained_page_with_four_plots(viewer, synthetic):
     assert page.count("<svg") == 4 and page.count("</svg>") == 4
     for external in ("<script", "<link", "<img", 'src="', "@import", "url(http"):
         assert external not in page, external
-    assert "<td>13</td>" in page and "<td>1.5</td>" in page  # force peak [N], least Omega_min [deg]
+    assert "<td>13.0</td>" in page and "<td>1.5</td>" in page  # force peak [N], least Omega_min [deg]
+    # the therapist's units: lengths in mm, angles in deg, times in UTC to the second
+    assert "range of motion [min, max] (mm, mm, deg, deg)" in page and "(m, m, rad, rad)" not in page
+    s = viewer.get(f"/sessions/{synthetic['id']}/summary").json()
+    lo, hi = s["rom"]["xm"]
+    assert f"xm {lo * 1000:.1f}, {hi * 1000:.1f}" in page, page[page.find("range of motion") :][:300]
+    assert re.search(r"<th>started</th><td>\d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC</td>", page)
 
 
 def test_a_session_without_ticks_gives_nulls_and_empty_exports(viewer, therapist, server_db, profile):
@@ -268,7 +284,7 @@ def test_a_session_without_ticks_gives_nulls_and_empty_exports(viewer, therapist
     assert s["ticks"] == 0 and s["outcome"] == "interrupted"
     assert all(v is None for k, v in s.items() if k not in ("session_id", "ticks", "outcome")), s
     assert viewer.get(f"/sessions/{sid}/series", timeout=SLOW_S).json()["t_s"] == []
-    assert export(viewer, sid, "csv").text == ",".join(LOG_COLUMNS) + "\n"
+    assert export(viewer, sid, "csv").text == ",".join(["t_from_start_s", "time_utc", *LOG_COLUMNS]) + "\n"
     assert json.loads(export(viewer, sid, "json").content)["rows"] == []
     with h5py.File(io.BytesIO(export(viewer, sid, "hdf5").content), "r") as f:
         assert f["y"].shape == (0, 4) and f["state"].shape == (0,)
@@ -351,8 +367,8 @@ def test_a_real_session_exports_what_the_core_logged(stack):
     assert core_log.complete and n == done["ticks_stored"] > 250
 
     csv_lines = export(stack.therapist, sid, "csv").text.splitlines()
-    assert csv_lines[0].split(",") == core_log.columns
-    assert [ln.split(",") for ln in csv_lines[1:]] == core_log.rows
+    assert csv_lines[0].split(",")[2:] == core_log.columns
+    assert [ln.split(",")[2:] for ln in csv_lines[1:]] == core_log.rows
 
     doc = json.loads(export(stack.therapist, sid, "json").content)
     assert len(doc["rows"]) == n and doc["session"]["session_key"] == done["session_key"]

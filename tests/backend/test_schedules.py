@@ -166,7 +166,9 @@ def test_archived_patient_foreign_profile_and_infeasible_profile_are_refused(the
     r = book(therapist, other, own, future())
     assert (
         r.status_code == 422
-        and r.json()["detail"][0]["msg"] == f"profile_id: profile {own['id']} belongs to patient {owner['id']}"
+        and r.json()["detail"][0]["msg"]
+        == f"profile_id: profile {own['name']} v1 is made for patient {owner['code']}, not for {other['code']}: "
+        f"use a lab template or one of {other['code']}'s profiles"
     )
     assert book(therapist, owner, own, future()).status_code == 201
     bad = therapist.post(

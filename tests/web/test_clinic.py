@@ -437,6 +437,42 @@ def test_the_demo_t1_is_judged_by_what_the_robot_does_and_a_profile_can_be_retir
     assert clinic.stack.api.get(f"/profiles/{pid}").json()["retired_at"] is not None
 
 
+# ---------------------------------------------------------------- the therapist's words and units
+def test_the_therapists_words_units_and_local_times(clinic: Clinic, tab: Page) -> None:
+    tab.login()
+    sid = clinic.run()
+    tab.go(f"/live/{sid}")
+    margin = tab.tab.locator(".readout", has_text="Singularity margin")
+    expect(margin).to_have_attribute("title", re.compile("Ω_min"))
+    expect(tab.tab.locator("#singpin-light")).to_contain_text("Singularity hold")
+    expect(tab.tab.locator("#singpin-light")).to_have_attribute("title", re.compile("sing_pin"))
+    loop = tab.tab.locator("#loop-value")
+    expect(loop).to_be_hidden()  # loop diagnostics are for lab engineers, behind a details panel
+    tab.tab.click("#engineer-details summary")
+    expect(loop).to_contain_text("overruns", timeout=10_000)
+    shot(tab, "live-words")
+    tab.tab.keyboard.press("Escape")
+    ended(clinic, sid)
+    tab.go(f"/sessions/{sid}")
+    started = tab.tab.locator("#session-meta dt", has_text="Started").locator("xpath=following-sibling::dd[1]")
+    expect(started).to_have_text(re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d \S+$"))
+    expect(tab.tab.locator("#session-meta")).not_to_contain_text("gain_adm")
+    tab.go("/schedule")
+    legend = tab.tab.locator("#schedule-form legend")
+    expect(legend).to_have_text("Admittance (how much the robot yields)")
+    expect(legend).to_have_attribute("title", re.compile("gain_adm"))
+    expect(tab.tab.locator("label[for=s-gain-xm]")).to_contain_text("Anterior-posterior (xm)")
+    tab.go(f"/patients/{clinic.patient}")
+    row = tab.tab.locator(f"#trends-table tr[data-session-id='{sid}']")
+    expect(row).to_have_class("incomplete", timeout=20_000)
+    expect(row).to_contain_text("(ended early)")
+    tab.tab.check("#trends-complete-only")
+    expect(tab.tab.locator("#trends-content")).to_contain_text("ran to its end")
+    shot(tab, "trends-incomplete")
+    csv = clinic.stack.api.get(f"/sessions/{sid}/export", params={"format": "csv"}).text.splitlines()
+    assert csv[0].startswith("t_from_start_s,time_utc,seq,t_s,") and csv[1].startswith("0.000,")
+
+
 def test_the_public_stop_is_rate_limited_per_address(clinic: Clinic) -> None:
     url = f"{clinic.stack.url}/api/v1/robots"
     assert httpx.post(f"{url}/not-a-robot/estop-public").status_code == 404

@@ -90,8 +90,8 @@ EXPORTS = {
 
 def _render(db: DbSession, session_id: Id, fmt: str) -> bytes:
     lines = records.stored_lines(db, session_id)
-    if fmt == "csv":
-        return exports.csv_bytes(lines)  # the stored text as it is: nothing to parse
+    if fmt == "csv":  # the stored text as it is behind its times: nothing to parse
+        return exports.csv_bytes(lines, crud.get_session(db, session_id).started_at)
     meta = exports.metadata(db, session_id)
     if fmt == "json":
         return exports.json_bytes(meta, lines)

@@ -99,11 +99,15 @@ export const DEG = 180 / Math.PI;
 
 const pad = (n) => String(n).padStart(2, "0");
 
-/** "2025-05-12 09:30" in the screen's time zone. */
+const zoneShort = new Intl.DateTimeFormat(undefined, { timeZoneName: "short" });
+
+/** "2025-05-12 09:30:05 CEST": local time in the screen's time zone, to the second, with the zone. */
 export function dateTime(iso) {
   if (!iso) return "–";
   const d = new Date(iso);
-  return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())} ${pad(d.getHours())}:${pad(d.getMinutes())}`;
+  const zone = zoneShort.formatToParts(d).find((x) => x.type === "timeZoneName");
+  const day = `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())}`;
+  return `${day} ${hhmm(d)}:${pad(d.getSeconds())}${zone ? ` ${zone.value}` : ""}`;
 }
 
 /** The screen's time zone, e.g. "Europe/Madrid". */

@@ -31,14 +31,18 @@ export async function render(view, page, id) {
     pair("Patient", h("a", { href: `#/patients/${pt.id}` }, `${pt.code} · ${pt.name}`)),
     pair("Profile", h("a", { href: `#/profiles/${pr.id}` }, `${pr.name} v${pr.version}`)),
     pair("Robot", s.robot),
-    pair("Session key", s.session_key),
     pair("State", s.state),
     pair("Outcome", s.outcome || "not ended"),
     pair("Fault", s.fault || "none"),
     pair("Started", dateTime(s.started_at)),
     pair("Ended", dateTime(s.ended_at)),
-    pair("Ticks stored", String(s.ticks_stored)),
-    pair("Gain gain_adm", (sched.params.gain_adm || []).join(", ")),
+    pair("Admittance (how much the robot yields)", (sched.params.gain_adm || []).join(", ")),
+  );
+  const engineer = h(
+    "details#engineer-details.more",
+    null,
+    h("summary", null, "Lab engineer details"),
+    h("dl.facts", null, pair("Session key", s.session_key), pair("Ticks stored", String(s.ticks_stored))),
   );
   const exports = h(
     "div.buttons",
@@ -79,6 +83,7 @@ export async function render(view, page, id) {
           ? h("p.note", null, "Still running: ", h("a", { href: `#/live/${s.id}` }, "open the live view"), ".")
           : null,
         meta,
+        engineer,
         h("h2", null, "Export"),
         exports,
       ),

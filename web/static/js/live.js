@@ -166,7 +166,9 @@ export async function render(view, page, id) {
   const pairValue = el("span#pair-value");
   const loopValue = el("span#loop-value");
   const evaderLight = light("evader-light", "Evader");
-  const pinLight = light("singpin-light", "sing_pin");
+  const pinLight = light("singpin-light", "Singularity hold");
+  pinLight.title = "sing_pin: the robot holds its pose at a singularity until the evader has steered away";
+  evaderLight.title = "The singularity evader: steers the robot away from a singular pose";
   const rate = h("p#live-rate.rate", { dataset: { fps: "0", mps: "0" } }, "waiting for the stream…");
   const other = h("p#other-session.note", { hidden: true });
   const endPanel = h("div#ended.report", { hidden: true, role: "status" });
@@ -201,13 +203,13 @@ export async function render(view, page, id) {
 
   const plots = {
     omega: plotFigure(page, "plot-live-omega", {
-      title: "Ω_min [deg]",
+      title: "Singularity margin Ω_min [deg]",
       series: [{ label: "Ω_min", color: "#7b3fa0" }],
       limits: [{ value: omegaLim, label: `${omegaLim} deg` }],
       shadeLabel: "evader",
     }),
     det: plotFigure(page, "plot-live-det", {
-      title: "|det J_D|",
+      title: "Singularity distance |det J_D|",
       series: [{ label: "|det J_D|", color: "#2e7d32" }],
       limits: [{ value: detLim, label: `${detLim}` }],
       shadeLabel: "evader",
@@ -217,7 +219,7 @@ export async function render(view, page, id) {
       series: [{ label: "|F|", color: "#1f5fbf" }],
     }),
     err: plotFigure(page, "plot-live-err", {
-      title: "Tracking error |y − y_ref|",
+      title: "Distance from the planned movement |y − y_ref|",
       series: [
         { label: "xm, zm [mm]", color: "#b35900" },
         { label: "θ, ψ [deg]", color: "#00838f" },
@@ -227,8 +229,15 @@ export async function render(view, page, id) {
 
   const viewer = viewerBox(cfg.viewer_url);
 
-  const readout = (label, value, unit, cls = "") =>
-    h(`div.readout${cls}`, null, h("span.r-label", null, label), value, h("span.unit", null, unit));
+  // the therapist's words, the engineering name in the tooltip
+  const readout = (label, value, unit, cls = "", tech = "") =>
+    h(
+      `div.readout${cls}`,
+      { title: tech || null },
+      h("span.r-label", null, label),
+      value,
+      h("span.unit", null, unit),
+    );
   view.append(
     h(
       "div.live-top.card",
@@ -262,14 +271,19 @@ export async function render(view, page, id) {
         h(
           "div.readouts",
           null,
-          readout("Ω_min", omegaValue, "deg"),
-          readout("|det J_D|", detValue, ""),
-          readout("|F|", forceValue, "N"),
-          readout("Limb pair", pairValue, ""),
-          readout("Tracking", errValue, "", ".wide"),
-          readout("Loop", loopValue, "", ".wide"),
+          readout("Singularity margin", omegaValue, "deg", "", "Ω_min: the smallest angle between limb pairs"),
+          readout("Singularity distance", detValue, "", "", "|det J_D|: 0 at a Type II singularity"),
+          readout("Force on the leg", forceValue, "N", "", "|F|: the measured interaction force"),
+          readout("Closest limbs", pairValue, "", "", "The limb pair that sets Ω_min"),
+          readout("Off the planned movement", errValue, "", ".wide", "Tracking error |y − y_ref|"),
         ),
         h("div.lights", null, evaderLight, pinLight),
+        h(
+          "details#engineer-details.more",
+          null,
+          h("summary", null, "Lab engineer details"),
+          readout("Control loop", loopValue, "", ".wide", "period ± jitter · overruns of the 100 Hz loop"),
+        ),
         viewer,
         rate,
       ),

@@ -168,6 +168,27 @@ async function loadTrends(page, id, section) {
     section.append(h("p.muted", null, "No completed session yet: trends appear after the first session."));
     return;
   }
+  // a run stopped after a few seconds says little about the patient: marked, and left out on request
+  const only = h("input#trends-complete-only", { type: "checkbox" });
+  const content = h("div#trends-content");
+  const all = rows.length;
+  const redraw = () => drawTrends(page, only.checked ? rows.filter(complete) : rows, content, all);
+  only.addEventListener("change", redraw);
+  const n = rows.filter((r) => !complete(r)).length;
+  section.append(
+    h("label.check", null, only, `Only complete sessions (${n} ended early of ${all})`),
+    content,
+  );
+  redraw();
+}
+
+const complete = (r) => r.outcome === "finished";
+
+function drawTrends(page, rows, content, all) {
+  if (!rows.length) {
+    content.replaceChildren(h("p.muted", null, `None of the ${all} sessions ran to its end.`));
+    return;
+  }
   const dof = (arr, k) => (arr ? DOFS[k][1](arr[k]) : null);
   const group = (label, span) => h("th", { scope: "colgroup", colSpan: span }, label);
   const sub = [
@@ -203,10 +224,10 @@ async function loadTrends(page, id, section) {
       rows.map((r) =>
         h(
           "tr",
-          null,
+          { class: complete(r) ? "" : "incomplete", dataset: { sessionId: r.session_id } },
           h("td", null, h("a", { href: `#/sessions/${r.session_id}` }, `#${r.session_id}`)),
           h("td", null, dateTime(r.started_at)),
-          h("td", null, r.outcome || "–"),
+          h("td", null, complete(r) ? r.outcome : `${r.outcome || "–"} (ended early)`),
           DOFS.map((_, k) => h("td", null, num(dof(r.rom_range, k), 1))),
           h("td", null, num(r.force_peak_n, 1)),
           h("td", null, num(r.force_mean_n, 1)),
@@ -217,12 +238,13 @@ async function loadTrends(page, id, section) {
       ),
     ),
   );
-  const x = rows.map((_, i) => i + 1);
+  // x: the session number (the date is in the table): a gap in the numbers is a session left out
+  const x = rows.map((r) => r.session_id);
   const small = (title, series, columns) => {
     const { fig, plot } = plotFigure(page, null, {
       title,
       xAxis: "number",
-      xLabel: "session",
+      xLabel: "session #",
       series: series.map((label) => ({ label, marker: true })),
     });
     columns.forEach((col, i) => plot.set(i, x, col));
@@ -252,6 +274,6 @@ async function loadTrends(page, id, section) {
       DOFS.map((_, k) => rows.map((r) => dof(r.tracking_rms, k))),
     ),
   ];
-  section.append(h("div.plots.five", null, plots.map((p) => p.fig)), h("div.scroll.short", null, table));
+  content.replaceChildren(h("div.plots.five", null, plots.map((p) => p.fig)), h("div.scroll.short", null, table));
   for (const p of plots) p.plot.draw();
 }

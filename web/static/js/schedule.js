@@ -27,7 +27,8 @@ const DAYS = ["Mon", "Tue", "Wed", "Thu", "Fri", "Sat", "Sun"];
 const DAY_NAMES = ["Monday", "Tuesday", "Wednesday", "Thursday", "Friday", "Saturday", "Sunday"];
 const GAIN_DEFAULTS = [0.004, 0.002, 0.04, 0.04];
 const GAIN_DOFS = ["xm", "zm", "theta", "psi"];
-const GAIN_LABELS = ["xm", "zm", "θ", "ψ"];
+// the therapist's words; the engineering name stays in the label and its tooltip
+const GAIN_LABELS = ["Anterior-posterior (xm)", "Vertical (zm)", "Flexion tilt (θ)", "Knee rotation (ψ)"];
 const START_EARLY_MIN = 60; // backend.crud.schedules.START_EARLY
 const STATE_WORDS = {
   scheduled: "booked",
@@ -451,11 +452,11 @@ function planForm(robots, patients, profiles, planned) {
     h(
       "fieldset.gains",
       null,
-      h("legend", null, "Admittance gain gain_adm"),
+      h("legend", { title: "gain_adm: the admittance gain per degree of freedom" }, "Admittance (how much the robot yields)"),
       h(
         "div.row4",
         null,
-        gains.map((g, i) => h("label", { for: g.id }, GAIN_LABELS[i], g)),
+        gains.map((g, i) => h("label", { for: g.id, title: `gain_adm[${i}] (${GAIN_DOFS[i]})` }, GAIN_LABELS[i], g)),
       ),
     ),
     field("Speed scale", speed, "0.5 to 1 (the core runs 1 only for now)"),
