@@ -225,3 +225,18 @@ def severity_color(s: float) -> tuple[int, int, int]:
 def limb_colors(omega_min_deg: float | None, det_jd: float | None, pair: ArrayLike) -> list[tuple[int, int, int]]:
     """The RGB colour of each of the 4 limbs (``limb_severity`` then ``severity_color``)."""
     return [severity_color(float(s)) for s in limb_severity(omega_min_deg, det_jd, pair)]
+
+
+SHANK_RADIUS_M = 0.045
+SHANK_LENGTH_M = 0.38
+ANKLE_HEIGHT_M = 0.07  # the ankle above the platform's plane [m]
+FOOT_SIZE_M = (0.24, 0.09, 0.06)  # length (along the platform's x), width, height of the foot [m]
+
+
+def leg_drawing() -> tuple[Array, Array, Array]:
+    """The patient's foot strapped on the mobile platform and the shank above it, in the platform frame {M}
+    (z along the platform's normal): (foot centre, shank centre, shank scale (r, r, length)) for a box
+    and a unit cylinder (``cylinder_mesh``). An illustration of where the leg is, not a measured pose."""
+    foot = np.array([0.03, 0.0, FOOT_SIZE_M[2] / 2])
+    shank = np.array([0.0, 0.0, ANKLE_HEIGHT_M + SHANK_LENGTH_M / 2])
+    return foot, shank, np.array([SHANK_RADIUS_M, SHANK_RADIUS_M, SHANK_LENGTH_M])

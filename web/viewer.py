@@ -33,10 +33,20 @@ import time
 import numpy as np
 import viser
 import zenoh
+from viser._messages import RemoveNotificationMessage
 
 from controlcore import wire
 from controlcore.kinematics import PAPER_GEOMETRY, Geometry
-from web.scene import GREY, cylinder_mesh, icosphere_mesh, limb_colors, robot_drawing, segment_transforms
+from web.scene import (
+    FOOT_SIZE_M,
+    GREY,
+    cylinder_mesh,
+    icosphere_mesh,
+    leg_drawing,
+    limb_colors,
+    robot_drawing,
+    segment_transforms,
+)
 
 __all__ = ["DRAW_PERIOD_S", "WRENCH_MIN_N", "WRENCH_SCALE_M_PER_N", "Viewer", "panel_markdown", "serve"]
 
@@ -55,6 +65,10 @@ _PLATE_MOBILE = (70, 130, 200)
 _GHOST = (70, 110, 255)
 _FORCE = (200, 60, 200)
 _JOINT = (60, 60, 60)
+_SKIN = (224, 172, 140)
+SOFTWARE_GL_NOTICE = "webgl-software-rendering"
+"""The id of viser's notice that the browser renders in software: dismissed, it covered the robot."""
+NOTICE_DISMISS_S = (1.0, 3.0, 8.0)  # after a client connects: the notice comes once its page has mounted
 
 
 def _pose_or_none(msg: dict, key: str) -> np.ndarray | None:
@@ -193,13 +207,31 @@ class Viewer:
         # no share button: sharing opens a tunnel through viser's public relay, off-site
         self.server.gui.configure_theme(show_logo=False, show_share_button=False)
         self.server.gui.main_panel.dock_right()
+        self.server.on_client_connect(self._dismiss_notices)
         # from the side: the camera on -y faces the tibiofemoral plane xz, turned 15 deg so the central limb 4
         # is not hidden behind limb 3, and 25 deg above the mid-height of the robot so the platform shows
         cam = self.server.initial_camera
         cam.position, cam.look_at, cam.up = (-0.5, -1.9, 1.25), (0.0, 0.0, 0.36), (0.0, 0.0, 1.0)
         cam.fov = math.radians(45.0)
         self._build_scene()
-        self.panel = self.server.gui.add_markdown(panel_markdown(None, robot))
+        # folded: the robot fills the view, embedded in the live page (which shows the same numbers) as on
+        # its own; a click on the folder opens the readout
+        with self.server.gui.add_folder("Readout", expand_by_default=False):
+            self.panel = self.server.gui.add_markdown(panel_markdown(None, robot))
+
+    def _dismiss_notices(self, client: viser.ClientHandle) -> None:
+        """Hide viser's software-rendering notice on ``client`` (the live page reports its frame rate)."""
+
+        def dismiss() -> None:
+            for delay in NOTICE_DISMISS_S:
+                if self._stop.wait(delay):
+                    return
+                try:
+                    client._websock_connection.queue_message(RemoveNotificationMessage(SOFTWARE_GL_NOTICE))
+                except Exception:  # the client has gone
+                    return
+
+        threading.Thread(target=dismiss, name="genu-viewer-notice", daemon=True).start()
 
     @property
     def port(self) -> int:
@@ -229,6 +261,11 @@ class Viewer:
         self.ghost.root.visible = False
         self.measured = _RobotNodes(scene, "/robot", geom, None)
         self.measured.root.visible = False
+        # the patient's foot on the mobile platform and the shank above it move with the platform
+        foot, shank, shank_scale = leg_drawing()
+        scene.add_box("/robot/platform/foot", dimensions=FOOT_SIZE_M, color=_SKIN, position=foot)
+        v, f = cylinder_mesh()
+        scene.add_mesh_simple("/robot/platform/shank", vertices=v * shank_scale, faces=f, color=_SKIN, position=shank)
         self.wrench = scene.add_arrows(
             "/robot/platform/force",
             points=np.zeros((1, 2, 3)),

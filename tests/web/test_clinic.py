@@ -473,6 +473,22 @@ def test_the_therapists_words_units_and_local_times(clinic: Clinic, tab: Page) -
     assert csv[0].startswith("t_from_start_s,time_utc,seq,t_s,") and csv[1].startswith("0.000,")
 
 
+# ---------------------------------------------------------------- the 3D view
+def test_the_embedded_3d_view_shows_the_robot_unobstructed(clinic: Clinic, tab: Page) -> None:
+    tab.login()
+    sid = clinic.run()
+    tab.go(f"/live/{sid}")
+    view = tab.tab.frame_locator("#viewer-frame")
+    expect(view.locator("canvas").first).to_be_visible(timeout=60_000)
+    expect(view.get_by_text(f"genu · {ROBOT}").first).to_be_visible(timeout=30_000)  # connected: its panel label
+    # the panel is collapsed (its readout hidden) and the software-rendering notice dismissed
+    expect(view.get_by_text(re.compile(r"\(limbs \d–\d\)")).first).to_be_hidden(timeout=10_000)
+    expect(view.get_by_text("Software WebGL rendering detected")).to_be_hidden(timeout=15_000)
+    shot(tab, "live-3d-embed")
+    assert clinic.stack.api.post(f"/sessions/{sid}/estop").status_code == 200
+    ended(clinic, sid)
+
+
 def test_the_public_stop_is_rate_limited_per_address(clinic: Clinic) -> None:
     url = f"{clinic.stack.url}/api/v1/robots"
     assert httpx.post(f"{url}/not-a-robot/estop-public").status_code == 404

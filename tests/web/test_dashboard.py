@@ -358,7 +358,8 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
     assert frame.get_attribute("src", timeout=5_000).startswith(stack.viewer_url)
     view = tab.frame_locator("#viewer-frame")
     expect(view.locator("canvas").first).to_be_attached(timeout=60_000)
-    expect(view.get_by_text(re.compile(r"\(limbs \d–\d\)")).first).to_be_visible(timeout=60_000)
+    # connected (its panel's label shows), the readout folded away: the robot is not covered
+    expect(view.get_by_text(f"genu · {ROBOT}").first).to_be_visible(timeout=60_000)
     # the page asks for a process of its own (Origin-Agent-Cluster): the view is an out-of-process frame
     targets = page.context.browser.new_browser_cdp_session().send("Target.getTargets")["targetInfos"]
     assert any(t["type"] == "iframe" and t["url"].startswith(stack.viewer_url) for t in targets), targets
@@ -377,8 +378,6 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
         rate = tab.locator("#live-rate")
         rates[shown] = float(rate.get_attribute("data-fps") or 0), float(rate.get_attribute("data-mps") or 0)
         if shown:
-            # no GPU here: viser's "software WebGL" notice would cover the robot on the screenshot
-            embed.add_style_tag(content=".mantine-Notifications-root { display: none; }")
             page.shot("live")
     print(f"live page: plots {rates[True][0]} fps, stream {rates[True][1]} msg/s, view {view_fps:.1f} frames/s shown")
     print(f"live page: plots {rates[False][0]} fps, stream {rates[False][1]} msg/s with it hidden")

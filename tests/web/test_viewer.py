@@ -409,10 +409,15 @@ def test_browser_shows_the_robot(viewer, chromium):
             wait_for(lambda: np.allclose(client.camera.position, start.position, atol=1e-6), 30.0, "camera not set")
             assert_allclose(client.camera.look_at, start.look_at, atol=1e-6)
             robot = {"/base/plate", "/robot/limbs", "/robot/platform/plate", "/robot/platform/force", "/ghost/limbs"}
-            assert robot <= set(viewer.server.scene._handle_from_node_name)
-            page.get_by_text("limbs 3–4").wait_for(timeout=30_000)
-            # no GPU here: viser's "software WebGL" notice would cover part of the scene on the screenshot
-            page.add_style_tag(content=".mantine-Notifications-root { display: none; }")
+            leg = {"/robot/platform/foot", "/robot/platform/shank"}  # the patient's, on the platform
+            assert robot | leg <= set(viewer.server.scene._handle_from_node_name)
+            readout = page.get_by_text("limbs 3–4")
+            readout.wait_for(state="attached", timeout=30_000)
+            assert not readout.is_visible()  # folded: the robot is not covered; one click opens it
+            page.get_by_text("Readout").click()
+            readout.wait_for(timeout=30_000)
+            # viser's "software WebGL" notice (no GPU here) is dismissed by the viewer
+            page.get_by_text("Software WebGL rendering detected").wait_for(state="hidden", timeout=15_000)
             page.wait_for_timeout(500)
             shot = ARTIFACTS / "viewer.png"
             page.screenshot(path=str(shot), timeout=60_000)
@@ -423,3 +428,11 @@ def test_browser_shows_the_robot(viewer, chromium):
     rgb = (matplotlib.image.imread(shot)[..., :3] * 255).astype(int)
     greenish = (rgb[..., 1] > rgb[..., 0] + 30) & (rgb[..., 1] > rgb[..., 2] + 30)
     assert greenish.sum() > 1500, "the green limbs are not on the screenshot"
+
+
+def test_the_patients_foot_rests_on_the_platform_under_the_shank():
+    foot, shank, (r, _, length) = scene.leg_drawing()
+    assert foot[2] - scene.FOOT_SIZE_M[2] / 2 == pytest.approx(0.0)  # the sole on the platform's plane
+    assert shank[2] - length / 2 == pytest.approx(scene.ANKLE_HEIGHT_M)  # the shank starts at the ankle
+    assert scene.ANKLE_HEIGHT_M > scene.FOOT_SIZE_M[2] / 2  # ... above the foot's middle
+    assert 0.3 < length < 0.5 and 0.03 < r < 0.06  # an adult's shank, metres
