@@ -107,6 +107,8 @@ def create_profile(
     if patient_id is not None and session.get(Patient, patient_id) is None:
         raise Invalid("patient_id", f"patient_id: no patient {patient_id}")
     y, f, report = tables(position_raw, force_raw, dt_s)
+    if report["verdict"] == "evasion":
+        report = {**report, "predicted": {"status": "pending"}}  # backend.prediction fills it in
     for _ in range(VERSION_RETRIES):
         latest = session.scalar(select(func.max(Profile.version)).where(Profile.name == name)) or 0
         profile = Profile(

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -23,6 +23,11 @@ class Feasibility(BaseModel):
     )
     max_speed: list[float] = Field(description="largest |finite difference| / dt per DOF [m/s, m/s, rad/s, rad/s]")
     problems: list[str]
+    predicted: dict[str, Any] | None = Field(
+        default=None,
+        description="profiles with singular stretches: the rehearsal on the simulated robot (backend.prediction):"
+        " status pending/done/failed, omega_min_deg_min, delta_q_max_m, evader_active_s, diverged",
+    )
 
 
 class ProfilePublic(BaseModel):

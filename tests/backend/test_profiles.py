@@ -3,6 +3,8 @@ every refused input (with nothing written), versioning, immutability, tables and
 
 from __future__ import annotations
 
+import time
+
 import httpx
 import pytest
 
@@ -49,9 +51,10 @@ def test_lab_t2_upload_reports_feasibility(therapist, lab_dir):
         "singular_s",
         "max_speed",
         "problems",
+        "predicted",
     }
     assert f["ok"] is True and f["within_limits"] is True and f["singular_rows"] == [] and f["problems"] == []
-    assert f["verdict"] == "clear" and f["singular_s"] == []
+    assert f["verdict"] == "clear" and f["singular_s"] == [] and f["predicted"] is None
     assert f["omega_min_deg"] > 2.0 and f["det_jd_min"] > 0.015
     assert f["max_speed"] == [0.0, 0.0, 0.0, 0.0]  # a static pose
 
@@ -259,3 +262,19 @@ def test_the_check_previews_an_upload_and_stores_nothing(therapist, viewer, admi
     assert bad.status_code == 422 and "row 2" in bad.json()["detail"][0]["msg"], bad.text
     assert viewer.post("/profiles/check", files=files).status_code == 403
     assert counts(admin) == before
+
+
+def test_a_profile_with_a_singular_stretch_is_rehearsed_in_the_background(therapist, viewer, lab_dir):
+    rows = (lab_dir / T1).read_text().splitlines()[1300:1800]  # 5 s across the start of T1's singular stretch
+    r = upload(therapist, "\n".join(rows) + "\n")
+    assert r.status_code == 201, r.text
+    f = r.json()["feasibility"]
+    assert f["verdict"] == "evasion" and f["predicted"] == {"status": "pending"}
+    deadline = time.monotonic() + 120
+    while (p := viewer.get(f"/profiles/{r.json()['id']}").json()["feasibility"]["predicted"])["status"] == "pending":
+        assert time.monotonic() < deadline, p
+        time.sleep(0.2)
+    assert p["status"] == "done" and p["diverged"] is False, p
+    assert 0 < p["omega_min_deg_min"] < 20 and len(p["delta_q_max_m"]) == 4 and p["evader_active_total_s"] >= 0
+    clear = upload(therapist, POSE).json()["feasibility"]
+    assert clear["verdict"] == "clear" and clear.get("predicted") is None  # nothing to predict

@@ -420,6 +420,13 @@ def test_the_demo_t1_is_judged_by_what_the_robot_does_and_a_profile_can_be_retir
     expect(report).not_to_contain_text("Not feasible")
     expect(tab.tab.locator("#stretches li")).to_have_text("14.4–36.1 s (rows 1441–3615)")
     tab.tab.wait_for_function("Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")
+    # rehearsed in the background on the simulated robot: the prediction shows once it is stored
+    deadline = time.monotonic() + 120
+    while clinic.stack.api.get(f"/profiles/{pid}").json()["feasibility"]["predicted"]["status"] == "pending":
+        assert time.monotonic() < deadline
+        time.sleep(0.3)
+    tab.tab.reload()
+    expect(tab.tab.locator("#predicted")).to_contain_text(re.compile(r"at least \d+\.\d deg.*stable"))
     shot(tab, "profile-verdict")
     tab.go("/profiles")
     row = tab.tab.locator(f"#profile-list tr[data-profile-id='{pid}']")

@@ -11,6 +11,7 @@ from fastapi import APIRouter, File, Form, Query, Request, UploadFile, status
 from sqlalchemy import Connection, Row
 
 from backend import feasibility as feas
+from backend import prediction
 from backend.crud import profiles as crud
 from backend.crud.errors import TooLarge
 from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
@@ -89,6 +90,7 @@ async def list_profiles(
 
 @router.post("", status_code=status.HTTP_201_CREATED)
 async def create_profile(
+    request: Request,
     session: SessionDep,
     user: TherapistUser,
     name: Annotated[str, Form(min_length=1, max_length=128, pattern=r"^\S(.*\S)?$", description="no outer blanks")],
@@ -97,12 +99,17 @@ async def create_profile(
     dt_s: Annotated[float, Form(gt=0, le=1.0, description="control period [s]")] = 0.01,
     patient_id: Annotated[Id | None, Form()] = None,
 ) -> ProfilePublic:
-    """Multipart form. 422 naming the field (and row/column) for a bad table, 413 above 8 MB per file."""
+    """Multipart form. 422 naming the field (and row/column) for a bad table, 413 above 8 MB per file. A
+    profile with singular stretches is rehearsed in the background (``feasibility.predicted``)."""
     position_raw = await _read("position", position)
     force_raw = await _read("force", force) if force is not None else None
     p = await anyio.to_thread.run_sync(
         crud.create_profile, session, user, name, position_raw, force_raw, dt_s, patient_id
     )
+    if p.feasibility["verdict"] == "evasion":  # rehearsed in the background: feasibility.predicted
+        st = request.app.state
+        f = crud.table(p, "force") if p.force is not None else None
+        prediction.start(st.rehearsals, st.sessionmaker, st.profile_cache, p.id, crud.table(p, "position"), f, dt_s)
     return public(p, p.force is not None)
 
 

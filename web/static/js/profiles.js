@@ -94,6 +94,21 @@ export async function render(view, page) {
   if (!rows.length) body.append(h("tr", null, h("td.muted", { colSpan: 8 }, "No profile yet: upload one.")));
 }
 
+/** What the background rehearsal on the simulated robot predicts (backend.prediction), in mm and deg. */
+function predictedText(pr) {
+  if (!pr) return null;
+  if (pr.status === "pending") return h("p#predicted", null, "Rehearsing on the simulated robot: reload to see it.");
+  if (pr.status !== "done") return h("p#predicted", null, `Not rehearsed: ${pr.error}`);
+  const dq = Math.max(...(pr.delta_q_max_m || [0])) * 1000;
+  return h(
+    "p#predicted",
+    null,
+    `On the simulated robot: singularity margin at least ${num(pr.omega_min_deg_min, 1)} deg, `,
+    `limbs at most ${num(dq, 1)} mm off the plan, evader active ${num(pr.evader_active_total_s, 1)} s, `,
+    pr.diverged ? `DIVERGED (${pr.diverged_reason || "no reason given"}).` : "stable.",
+  );
+}
+
 function verdictTag(f) {
   const [cls, word, sentence] = verdictWords(f);
   return h(`span.tag.${cls}`, { title: sentence, dataset: { verdict: f.verdict } }, word);
@@ -221,6 +236,7 @@ function showPreview(view, page, p, d, cfg, buttons, note) {
     h("span", null, `: ${sentence}`),
     f.singular_rows.length ? h("ul#stretches", null, stretches(f).map((t) => h("li", null, t))) : null,
     f.within_limits ? null : h("ul", null, f.problems.map((t) => h("li", null, t))),
+    predictedText(f.predicted),
   );
   const facts = h(
     "dl.facts",
