@@ -11,6 +11,7 @@ from fastapi import FastAPI
 from backend import errors
 from backend.api.main import api_routers
 from backend.api.routes import health
+from backend.api.routes.public_stop import StopLimiter
 from backend.config import Settings
 from backend.core_link import CoreLink
 from backend.ingest import Ingestor
@@ -75,6 +76,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.profile_cache = ProfileCache()
     app.state.plot_cache = PlotCache()
     app.state.login_throttle = LoginThrottle()
+    app.state.stop_limiter = StopLimiter()
     errors.install(app)
     app.add_middleware(BodyGuard)
     app.add_middleware(SecurityHeaders, viewer_url=settings.viewer_url)

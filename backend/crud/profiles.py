@@ -16,6 +16,7 @@ from backend import feasibility as feas
 from backend import plot_points
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
+from db.base import utcnow
 from db.models import Patient, Profile, User
 
 VERSION_RETRIES = 3
@@ -48,11 +49,13 @@ def describe_profile(conn: Connection, profile_id: int) -> Row:
 
 
 def list_profiles(
-    conn: Connection, name: str | None, patient_id: int | None, skip: int, limit: int
+    conn: Connection, name: str | None, patient_id: int | None, skip: int, limit: int, retired: bool = False
 ) -> tuple[list[int], int]:
-    """The ids of a page of profiles ordered by name, then version, and how many match in all (a profile
-    never changes: the caller describes each one once, ``backend.profile_cache``)."""
+    """The ids of a page of profiles ordered by name, then version, and how many match in all (retired ones
+    only when ``retired``; the caller describes each one once, ``backend.profile_cache``)."""
     q = select(_T.c.id)
+    if not retired:
+        q = q.where(_T.c.retired_at.is_(None))
     if name is not None:
         q = q.where(_T.c.name == name)
     if patient_id is not None:
@@ -105,6 +108,8 @@ def create_profile(
     if patient_id is not None and session.get(Patient, patient_id) is None:
         raise Invalid("patient_id", f"patient_id: no patient {patient_id}")
     y, f, report = tables(position_raw, force_raw, dt_s)
+    if report["verdict"] == "evasion":
+        report = {**report, "predicted": {"status": "pending"}}  # backend.prediction fills it in
     for _ in range(VERSION_RETRIES):
         latest = session.scalar(select(func.max(Profile.version)).where(Profile.name == name)) or 0
         profile = Profile(
@@ -129,6 +134,16 @@ def create_profile(
     raise Conflict("name", "too many concurrent uploads of this name, try again")
 
 
+def retire_profile(session: Session, actor: User, profile_id: int) -> Profile:
+    """Hide the profile from lists and booking (idempotent); it stays readable for the sessions that used it."""
+    p = get_profile(session, profile_id)
+    if p.retired_at is None:
+        p.retired_at = utcnow()
+        audit.record(session, actor, "retire", "profile", p.id, snapshot(p), {"retired_at": p.retired_at.isoformat()})
+        session.commit()
+    return p
+
+
 def table(profile: Profile, kind: str) -> np.ndarray:
     if kind == "force":
         if profile.force is None:
@@ -140,22 +155,26 @@ def table(profile: Profile, kind: str) -> np.ndarray:
 def plot(profile: Profile) -> dict[str, Any]:
     """JSON series for the web page: time, the four DOF, force (if any), Omega_min and the singular ranges
     (1-based rows of the whole table); every series cut to ``plot_points.MAX_POINTS``, extremes kept."""
-    y = table(profile, "position")
+    f = table(profile, "force") if profile.force is not None else None
+    return plot_tables(table(profile, "position"), f, profile.dt_s, profile.feasibility["singular_rows"])
+
+
+def plot_tables(y: np.ndarray, f: np.ndarray | None, dt_s: float, singular_rows: list[list[int]]) -> dict[str, Any]:
+    """``plot`` of tables not (yet) stored, as for the upload's check."""
     om, det = plot_points.in_chunks(feas.indices, y)
-    k = plot_points.bucket_length(profile.rows)
+    k = plot_points.bucket_length(len(y))
 
     def series(x: np.ndarray, magnitude: bool = False) -> list[float]:
         return plot_points.extremes(x, k, magnitude).tolist()
 
     out: dict[str, Any] = {
-        "t": plot_points.times(profile.rows, profile.dt_s, k).tolist(),
+        "t": plot_points.times(len(y), dt_s, k).tolist(),
         **{c: series(y[:, i]) for i, c in enumerate(feas.POSE_COLUMNS)},
         "force": None,
         "omega_min_deg": series(om),
         "det_jd": series(det, magnitude=True),
-        "singular_rows": profile.feasibility["singular_rows"],
+        "singular_rows": singular_rows,
     }
-    if profile.force is not None:
-        f = table(profile, "force")
+    if f is not None:
         out["force"] = {c: series(f[:, i]) for i, c in enumerate(feas.FORCE_COLUMNS)}
     return out

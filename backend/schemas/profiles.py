@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 from datetime import datetime
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
 
 class Feasibility(BaseModel):
     ok: bool = Field(description="within_limits and no singular rows")
+    verdict: Literal["clear", "evasion", "outside_limits"] = Field(
+        description="clear: within every limit, no singular stretch; evasion: within every limit, with singular "
+        "stretches the singularity evader handles; outside_limits: a row breaks a limit"
+    )
+    singular_s: list[list[float]] = Field(description="the singular stretches as [start, end] times [s]")
     within_limits: bool = Field(description="every row inside the actuator ranges and joint limits")
     omega_min_deg: float = Field(description="smallest Omega_min over the table [deg]")
     det_jd_min: float = Field(description="smallest |det J_D| over the table")
@@ -17,6 +23,11 @@ class Feasibility(BaseModel):
     )
     max_speed: list[float] = Field(description="largest |finite difference| / dt per DOF [m/s, m/s, rad/s, rad/s]")
     problems: list[str]
+    predicted: dict[str, Any] | None = Field(
+        default=None,
+        description="profiles with singular stretches: the rehearsal on the simulated robot (backend.prediction):"
+        " status pending/done/failed, omega_min_deg_min, delta_q_max_m, evader_active_s, diverged",
+    )
 
 
 class ProfilePublic(BaseModel):
@@ -33,6 +44,7 @@ class ProfilePublic(BaseModel):
     feasibility: Feasibility
     created_by: int | None
     created_at: datetime
+    retired_at: datetime | None = Field(default=None, description="set once retired (DELETE)")
 
 
 class ProfilesPublic(BaseModel):
@@ -57,3 +69,14 @@ class ProfilePlot(BaseModel):
     omega_min_deg: list[float]
     det_jd: list[float]
     singular_rows: list[list[int]]
+
+
+class ProfileCheck(BaseModel):
+    """An upload checked and plotted, not stored (``POST /profiles/check``)."""
+
+    rows: int
+    dt_s: float
+    duration_s: float
+    has_force: bool
+    feasibility: Feasibility
+    plot: ProfilePlot

@@ -270,12 +270,17 @@ def test_the_t1_preview_shades_its_singular_stretch(page: Page, lab_dir: Path) -
     page.go("/profiles")
     tab.fill("#profile-name", "T1")
     tab.set_input_files("#profile-position", lab_dir / T1_TABLE)
-    tab.click("#profile-submit")
+    tab.click("#profile-submit")  # checked and previewed, not stored yet
+    expect(tab.locator("#preview-note")).to_contain_text("Not saved yet", timeout=30_000)
+    expect(tab.locator("#feasibility")).to_have_attribute("data-verdict", "evasion")
+    tab.click("#profile-save")
     expect(tab).to_have_url(re.compile(r"#/profiles/\d+$"), timeout=30_000)
     page.stack.records["profile"] = int(tab.url.rsplit("/", 1)[1])
     tab.wait_for_function("() => Number(document.querySelector('#plot-omega')?.dataset.shadedRanges) >= 1")
-    page.banner("warn", "NOT feasible", "singularity")
-    expect(tab.locator("#feasibility")).to_have_class(re.compile(r"\bwarn\b"))
+    # within every limit: its singular stretch is one the evader steers through, given in seconds and rows
+    page.banner("ok", "singularity evader will steer through 1 singular stretch")
+    expect(tab.locator("#feasibility")).to_have_attribute("data-verdict", "evasion")
+    expect(tab.locator("#stretches li")).to_have_text(re.compile(r"^\d+\.\d–\d+\.\d s \(rows \d+–\d+\)$"))
     for plot in ("#plot-xm", "#plot-zm", "#plot-theta", "#plot-psi", "#plot-force", "#plot-det"):
         expect(tab.locator(plot)).to_be_visible()
     page.shot("profile-preview")
@@ -355,7 +360,8 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
     assert frame.get_attribute("src", timeout=5_000).startswith(stack.viewer_url)
     view = tab.frame_locator("#viewer-frame")
     expect(view.locator("canvas").first).to_be_attached(timeout=60_000)
-    expect(view.get_by_text(re.compile(r"\(limbs \d–\d\)")).first).to_be_visible(timeout=60_000)
+    # connected (its panel's label shows), the readout folded away: the robot is not covered
+    expect(view.get_by_text(f"genu · {ROBOT}").first).to_be_visible(timeout=60_000)
     # the page asks for a process of its own (Origin-Agent-Cluster): the view is an out-of-process frame
     targets = page.context.browser.new_browser_cdp_session().send("Target.getTargets")["targetInfos"]
     assert any(t["type"] == "iframe" and t["url"].startswith(stack.viewer_url) for t in targets), targets
@@ -374,8 +380,6 @@ def test_start_the_session_and_follow_it_live(page: Page) -> None:
         rate = tab.locator("#live-rate")
         rates[shown] = float(rate.get_attribute("data-fps") or 0), float(rate.get_attribute("data-mps") or 0)
         if shown:
-            # no GPU here: viser's "software WebGL" notice would cover the robot on the screenshot
-            embed.add_style_tag(content=".mantine-Notifications-root { display: none; }")
             page.shot("live")
     print(f"live page: plots {rates[True][0]} fps, stream {rates[True][1]} msg/s, view {view_fps:.1f} frames/s shown")
     print(f"live page: plots {rates[False][0]} fps, stream {rates[False][1]} msg/s with it hidden")

@@ -1,5 +1,6 @@
-"""Exercise profiles: therapists upload, any role reads. A profile is immutable: there is no PATCH, PUT or
-DELETE; uploading the same ``name`` again stores the next version."""
+"""Exercise profiles: therapists upload and retire, any role reads. A profile's tables are immutable: there is
+no PATCH or PUT, uploading the same ``name`` again stores the next version, and DELETE retires (hides from
+lists and booking, kept for the sessions that used it)."""
 
 from __future__ import annotations
 
@@ -9,13 +10,15 @@ import anyio
 from fastapi import APIRouter, File, Form, Query, Request, UploadFile, status
 from sqlalchemy import Connection, Row
 
+from backend import feasibility as feas
+from backend import prediction
 from backend.crud import profiles as crud
 from backend.crud.errors import TooLarge
 from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.plot_points import PlotCache
 from backend.profile_cache import ProfileCache
 from backend.schemas.common import DB_INT_MAX, Id
-from backend.schemas.profiles import ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
+from backend.schemas.profiles import ProfileCheck, ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS
 from db.models import Profile
 
@@ -45,16 +48,23 @@ def public(p: Profile | Row, has_force: bool) -> ProfilePublic:
         duration_s=crud.duration_s(p),
         dt_s=p.dt_s,
         has_force=has_force,
-        feasibility=p.feasibility,
+        feasibility=feas.complete(p.feasibility, p.dt_s),
         created_by=p.created_by,
         created_at=p.created_at,
+        retired_at=p.retired_at,
     )
 
 
 def _page(
-    conn: Connection, cache: ProfileCache, name: str | None, patient_id: int | None, skip: int, limit: int
+    conn: Connection,
+    cache: ProfileCache,
+    name: str | None,
+    patient_id: int | None,
+    skip: int,
+    limit: int,
+    retired: bool,
 ) -> ProfilesPublic:
-    ids, count = crud.list_profiles(conn, name, patient_id, skip, limit)
+    ids, count = crud.list_profiles(conn, name, patient_id, skip, limit, retired)
     if missing := [i for i in ids if cache.get(i) is None]:
         for row in crud.describe_profiles(conn, missing):
             cache.put(public(row, row.has_force))
@@ -76,12 +86,14 @@ async def list_profiles(
     patient_id: Annotated[Id | None, Query()] = None,
     skip: Annotated[int, Query(ge=0, le=DB_INT_MAX)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    retired: Annotated[bool, Query(description="include retired profiles")] = False,
 ) -> ProfilesPublic:
-    return await in_thread(request, _page, request.app.state.profile_cache, name, patient_id, skip, limit)
+    return await in_thread(request, _page, request.app.state.profile_cache, name, patient_id, skip, limit, retired)
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, max_body_size=MAX_UPLOAD_REQUEST_BYTES)
 async def create_profile(
+    request: Request,
     session: SessionDep,
     user: TherapistUser,
     name: Annotated[str, Form(min_length=1, max_length=128, pattern=r"^\S(.*\S)?$", description="no outer blanks")],
@@ -90,13 +102,44 @@ async def create_profile(
     dt_s: Annotated[float, Form(gt=0, le=1.0, description="control period [s]")] = 0.01,
     patient_id: Annotated[Id | None, Form()] = None,
 ) -> ProfilePublic:
-    """Multipart form. 422 naming the field (and row/column) for a bad table, 413 above 8 MB per file."""
+    """Multipart form. 422 naming the field (and row/column) for a bad table, 413 above 8 MB per file. A
+    profile with singular stretches is rehearsed in the background (``feasibility.predicted``)."""
     position_raw = await _read("position", position)
     force_raw = await _read("force", force) if force is not None else None
     p = await anyio.to_thread.run_sync(
         crud.create_profile, session, user, name, position_raw, force_raw, dt_s, patient_id
     )
+    if p.feasibility["verdict"] == "evasion":  # rehearsed in the background: feasibility.predicted
+        st = request.app.state
+        f = crud.table(p, "force") if p.force is not None else None
+        prediction.start(st.rehearsals, st.sessionmaker, st.profile_cache, p.id, crud.table(p, "position"), f, dt_s)
     return public(p, p.force is not None)
+
+
+def _check(position_raw: bytes, force_raw: bytes | None, dt_s: float) -> ProfileCheck:
+    y, f, report = crud.tables(position_raw, force_raw, dt_s)
+    return ProfileCheck(
+        rows=len(y),
+        dt_s=dt_s,
+        duration_s=(len(y) - 1) * dt_s,
+        has_force=f is not None,
+        feasibility=report,
+        plot=crud.plot_tables(y, f, dt_s, report["singular_rows"]),
+    )
+
+
+@router.post("/check", max_body_size=MAX_UPLOAD_REQUEST_BYTES)
+async def check_profile(
+    _: TherapistUser,
+    position: Annotated[UploadFile, File(description="as for POST /profiles")],
+    force: Annotated[UploadFile | None, File()] = None,
+    dt_s: Annotated[float, Form(gt=0, le=1.0, description="control period [s]")] = 0.01,
+) -> ProfileCheck:
+    """The upload's check and plots without storing anything: the preview before "Save" (POST /profiles).
+    The same 422/413 as the upload."""
+    position_raw = await _read("position", position)
+    force_raw = await _read("force", force) if force is not None else None
+    return await anyio.to_thread.run_sync(_check, position_raw, force_raw, dt_s)
 
 
 @router.get("/{profile_id}")
@@ -107,6 +150,14 @@ async def get_profile(request: Request, _: ReaderUser, profile_id: Id) -> Profil
         described = await in_thread(request, _one, profile_id)
         cache.put(described)
     return described
+
+
+@router.delete("/{profile_id}")
+def retire_profile(request: Request, session: SessionDep, user: TherapistUser, profile_id: Id) -> ProfilePublic:
+    """Retire the profile: hidden from lists and booking, still readable (and its sessions with it)."""
+    p = crud.retire_profile(session, user, profile_id)
+    request.app.state.profile_cache.forget(p.id)
+    return public(p, p.force is not None)
 
 
 @router.get("/{profile_id}/table")

@@ -44,8 +44,20 @@ export function field(label, control, hint) {
   return h("div.field", null, h("label", { for: control.id }, label), control, help);
 }
 
+const OPTION_CHARS = 60;
+
+/** An <option>; a text longer than OPTION_CHARS is cut (an unbroken name would widen its select past the
+ * screen), whole in its title. */
 export function option(value, text, selected = false) {
-  return h("option", { value: String(value), selected }, text);
+  const t = String(text);
+  const cut = t.length > OPTION_CHARS ? `${t.slice(0, OPTION_CHARS - 1)}…` : t;
+  return h("option", { value: String(value), selected, title: cut === t ? null : t }, cut);
+}
+
+/** Text cut to `n` characters with an ellipsis, the whole of it in a title: a span. */
+export function clipped(text, n = 80) {
+  const t = String(text);
+  return t.length > n ? h("span", { title: t }, `${t.slice(0, n - 1)}…`) : t;
 }
 
 /** The side card standing in for a form this account may not use (its role only reads). */
@@ -88,11 +100,20 @@ export const DEG = 180 / Math.PI;
 
 const pad = (n) => String(n).padStart(2, "0");
 
-/** "2025-05-12 09:30" in the screen's time zone. */
+const zoneShort = new Intl.DateTimeFormat(undefined, { timeZoneName: "short" });
+
+/** "2025-05-12 09:30:05 CEST": local time in the screen's time zone, to the second, with the zone. */
 export function dateTime(iso) {
   if (!iso) return "–";
   const d = new Date(iso);
-  return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())} ${pad(d.getHours())}:${pad(d.getMinutes())}`;
+  const zone = zoneShort.formatToParts(d).find((x) => x.type === "timeZoneName");
+  const day = `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())}`;
+  return `${day} ${hhmm(d)}:${pad(d.getSeconds())}${zone ? ` ${zone.value}` : ""}`;
+}
+
+/** The screen's time zone, e.g. "Europe/Madrid". */
+export function zoneName() {
+  return Intl.DateTimeFormat().resolvedOptions().timeZone || "local time";
 }
 
 export function hhmm(d) {

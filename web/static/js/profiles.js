@@ -3,9 +3,27 @@
 // feasibility report.
 
 import * as api from "./api.js";
-import { DEG, dateTime, duration, field, h, num, option, readOnlyCard, showBanner } from "./dom.js";
+import { DEG, clipped, dateTime, duration, field, h, num, option, readOnlyCard, showBanner } from "./dom.js";
 import { COLORS, plotFigure } from "./plot.js";
 import { canWrite, carryBanner, config } from "./state.js";
+
+/** "12.3–14.5 s (rows 1231–1451)" for each singular stretch of report `f`. */
+export function stretches(f) {
+  return f.singular_rows.map(
+    ([a, b], i) => `${num(f.singular_s[i][0], 1)}–${num(f.singular_s[i][1], 1)} s (rows ${a}–${b})`,
+  );
+}
+
+/** The verdict of report `f` in a therapist's words: [tag class, short word, sentence]. */
+export function verdictWords(f) {
+  const n = f.singular_rows.length;
+  if (f.verdict === "clear") return ["ok", "clear", "Within every limit, no singular stretch."];
+  if (f.verdict === "evasion") {
+    const what = `${n} singular stretch${n === 1 ? "" : "es"}`;
+    return ["info", "evader", `Within every limit; the singularity evader will steer through ${what}.`];
+  }
+  return ["warn", "outside limits", "A row breaks the robot's limits: it cannot be booked."];
+}
 
 export async function render(view, page) {
   const body = h("tbody", null, h("tr", null, h("td.muted", { colSpan: 8 }, "Loading…")));
@@ -34,9 +52,19 @@ export async function render(view, page) {
       ),
     ),
   );
-  const patients = await api.get("/patients", { limit: 500 });
+  const [patients, cfg] = await Promise.all([api.get("/patients", { limit: 500 }), config()]);
   const codes = new Map(patients.data.map((p) => [p.id, p.code]));
-  const side = canWrite() ? uploadForm(patients.data) : readOnlyCard("Upload a profile", "upload profiles");
+  // a checked upload is previewed in place of the page, with Save (stores it) and Discard (back to the list)
+  const onChecked = (c, data) => {
+    const saveBtn = h("button#profile-save.primary", { type: "button" }, "Save");
+    saveBtn.addEventListener("click", () => save(data, saveBtn));
+    const discard = h("button#profile-discard.quiet", { type: "button" }, "Discard");
+    discard.addEventListener("click", () => window.dispatchEvent(new HashChangeEvent("hashchange")));
+    view.replaceChildren();
+    view.className = "page-preview";
+    showPreview(view, page, c, c.plot, cfg, [saveBtn, discard], "Not saved yet: check the plots, then Save.");
+  };
+  const side = canWrite() ? uploadForm(patients.data, onChecked) : readOnlyCard("Upload a profile", "upload profiles");
   view.append(h("div.columns", null, list, side));
   const res = await api.get("/profiles", { limit: 500 });
   if (!page.alive) return;
@@ -46,18 +74,19 @@ export async function render(view, page) {
       h(
         "tr",
         { dataset: { profileId: p.id } },
-        h("td", null, h("a", { href: `#/profiles/${p.id}` }, p.name)),
+        h("td", null, h("a", { href: `#/profiles/${p.id}` }, clipped(p.name, 40))),
         h("td", null, `v${p.version}`),
         h("td", null, p.rows),
         h("td", null, duration(p.duration_s)),
         h("td", null, p.has_force ? "yes" : "no"),
-        h("td", null, p.feasibility.ok ? h("span.tag.ok", null, "ok") : h("span.tag.warn", null, "not feasible")),
+        h("td", null, verdictTag(p.feasibility)),
         h("td", null, p.patient_id === null ? "any" : codes.get(p.patient_id) || `#${p.patient_id}`),
         h(
           "td.actions",
           null,
           h("a.button.small", { href: `#/profiles/${p.id}` }, "Preview"),
           h("a.button.small", { href: `#/rehearse/${p.id}` }, "Rehearse"),
+          canWrite() ? retireButton(p) : null,
         ),
       ),
     ),
@@ -65,7 +94,47 @@ export async function render(view, page) {
   if (!rows.length) body.append(h("tr", null, h("td.muted", { colSpan: 8 }, "No profile yet: upload one.")));
 }
 
-function uploadForm(patients) {
+/** What the background rehearsal on the simulated robot predicts (backend.prediction), in mm and deg. */
+function predictedText(pr) {
+  if (!pr) return null;
+  if (pr.status === "pending") return h("p#predicted", null, "Rehearsing on the simulated robot: reload to see it.");
+  if (pr.status !== "done") return h("p#predicted", null, `Not rehearsed: ${pr.error}`);
+  const dq = Math.max(...(pr.delta_q_max_m || [0])) * 1000;
+  return h(
+    "p#predicted",
+    null,
+    `On the simulated robot: singularity margin at least ${num(pr.omega_min_deg_min, 1)} deg, `,
+    `limbs at most ${num(dq, 1)} mm off the plan, evader active ${num(pr.evader_active_total_s, 1)} s, `,
+    pr.diverged ? `DIVERGED (${pr.diverged_reason || "no reason given"}).` : "stable.",
+  );
+}
+
+function verdictTag(f) {
+  const [cls, word, sentence] = verdictWords(f);
+  return h(`span.tag.${cls}`, { title: sentence, dataset: { verdict: f.verdict } }, word);
+}
+
+/** Retire (DELETE): a second click confirms; the row goes, the profile stays for its sessions. */
+function retireButton(p) {
+  const b = h("button.small.danger-quiet", { type: "button", dataset: { testid: "retire" } }, "Retire");
+  b.addEventListener("click", async () => {
+    if (b.dataset.armed !== "yes") {
+      b.dataset.armed = "yes";
+      b.textContent = "Yes, retire it";
+      return;
+    }
+    try {
+      await api.del(`/profiles/${p.id}`);
+      showBanner("ok", `${p.name} v${p.version} retired: hidden from lists and booking, kept for its sessions.`);
+      b.closest("tr").remove();
+    } catch (exc) {
+      showBanner("error", exc.detail || String(exc));
+    }
+  });
+  return b;
+}
+
+function uploadForm(patients, onChecked) {
   const name = h("input#profile-name", { required: true, maxLength: 128, autocomplete: "off" });
   const position = h("input#profile-position", { type: "file", required: true, accept: ".txt,.csv,.dat,text/*" });
   const force = h("input#profile-force", { type: "file", accept: ".txt,.csv,.dat,text/*" });
@@ -83,7 +152,7 @@ function uploadForm(patients) {
     option("", "any patient"),
     patients.map((p) => option(p.id, `${p.code} · ${p.name}`)),
   );
-  const submit = h("button#profile-submit.primary", { type: "submit" }, "Upload and check");
+  const submit = h("button#profile-submit.primary", { type: "submit" }, "Check");
   const form = h(
     "form#profile-upload.card.side",
     { "aria-labelledby": "upload-title" },
@@ -106,22 +175,35 @@ function uploadForm(patients) {
     if (force.files.length) data.append("force", force.files[0]);
     data.append("dt_s", dt.value);
     if (patient.value) data.append("patient_id", patient.value);
+    const check = new FormData();
+    for (const k of ["position", "force", "dt_s"]) if (data.has(k)) check.append(k, data.get(k));
     submit.disabled = true;
     submit.textContent = "Checking…";
     try {
-      const p = await api.postForm("/profiles", data);
-      const f = p.feasibility;
-      if (f.ok) carryBanner("ok", `Uploaded ${p.name} v${p.version}: ${p.rows} rows, feasible.`);
-      else carryBanner("warn", `Uploaded ${p.name} v${p.version}, but it is NOT feasible:`, f.problems);
-      location.hash = `#/profiles/${p.id}`;
+      const c = await api.postForm("/profiles/check", check);
+      onChecked({ ...c, name: name.value.trim(), version: null, created_at: null }, data);
     } catch (exc) {
       showBanner("error", `Upload refused: ${exc.detail || exc}`);
     } finally {
       submit.disabled = false;
-      submit.textContent = "Upload and check";
+      submit.textContent = "Check";
     }
   });
   return form;
+}
+
+/** Store the checked upload (POST /profiles) and open its page. */
+async function save(data, button) {
+  button.disabled = true;
+  try {
+    const p = await api.postForm("/profiles", data);
+    const [kind, , sentence] = verdictWords(p.feasibility);
+    carryBanner(kind === "warn" ? "warn" : "ok", `Saved ${p.name} v${p.version} (${p.rows} rows): ${sentence}`);
+    location.hash = `#/profiles/${p.id}`;
+  } catch (exc) {
+    showBanner("error", `Upload refused: ${exc.detail || exc}`);
+    button.disabled = false;
+  }
 }
 
 /** [first, last] 1-based rows to [t_first, t_last] in s. */
@@ -133,17 +215,29 @@ function rowRanges(rows, dt) {
 export async function renderPreview(view, page, id) {
   const [p, d, cfg] = await Promise.all([api.get(`/profiles/${id}`), api.get(`/profiles/${id}/plot`), config()]);
   if (!page.alive) return;
+  const buttons = [
+    h("a.button", { href: `#/rehearse/${p.id}` }, "Rehearse on the simulator"),
+    h("a.button", { href: "#/schedule" }, "Plan a session"),
+    h("a.button.quiet", { href: "#/profiles" }, "All profiles"),
+  ];
+  showPreview(view, page, p, d, cfg, buttons, p.retired_at ? `Retired ${dateTime(p.retired_at)}.` : null);
+}
+
+/** The profile `p` (stored, or checked and not saved: version null) with its plot series `d`. */
+function showPreview(view, page, p, d, cfg, buttons, note) {
   const omegaLim = cfg.omega_lim_deg;
   const detLim = cfg.det_jd_lim;
   const f = p.feasibility;
   const shaded = rowRanges(d.singular_rows, p.dt_s);
+  const [cls, , sentence] = verdictWords(f);
   const report = h(
     "div#feasibility",
-    { class: f.ok ? "report ok" : "report warn", role: "status" },
-    h("strong", null, f.ok ? "Feasible" : "Not feasible"),
-    f.ok
-      ? h("span", null, ": inside the robot's limits, no singular stretch.")
-      : h("ul", null, f.problems.map((t) => h("li", null, t))),
+    { class: `report ${cls}`, role: "status", dataset: { verdict: f.verdict } },
+    h("strong", null, { clear: "Clear", evasion: "Evader will steer", outside_limits: "Outside limits" }[f.verdict]),
+    h("span", null, `: ${sentence}`),
+    f.singular_rows.length ? h("ul#stretches", null, stretches(f).map((t) => h("li", null, t))) : null,
+    f.within_limits ? null : h("ul", null, f.problems.map((t) => h("li", null, t))),
+    predictedText(f.predicted),
   );
   const facts = h(
     "dl.facts",
@@ -167,8 +261,7 @@ export async function renderPreview(view, page, id) {
       `${num(f.max_speed[0], 3)}, ${num(f.max_speed[1], 3)} m/s; `,
       `${num(f.max_speed[2] * DEG, 1)}, ${num(f.max_speed[3] * DEG, 1)} deg/s`,
     ),
-    h("dt", null, "Uploaded"),
-    h("dd", null, dateTime(p.created_at)),
+    p.created_at ? [h("dt", null, "Uploaded"), h("dd", null, dateTime(p.created_at))] : null,
   );
   const dofs = [
     ["xm", "xm", "mm", 1000],
@@ -211,16 +304,11 @@ export async function renderPreview(view, page, id) {
       h(
         "section.card.side",
         { "aria-labelledby": "preview-title" },
-        h("h1#preview-title", null, `${p.name} v${p.version}`),
+        h("h1#preview-title", null, p.version === null ? `${p.name} (new)` : `${p.name} v${p.version}`),
+        note ? h("p#preview-note.note", null, note) : null,
         report,
         facts,
-        h(
-          "p.buttons",
-          null,
-          h("a.button", { href: `#/rehearse/${p.id}` }, "Rehearse on the simulator"),
-          h("a.button", { href: "#/schedule" }, "Plan a session"),
-          h("a.button.quiet", { href: "#/profiles" }, "All profiles"),
-        ),
+        h("p.buttons", null, buttons),
       ),
       h(
         "section.card.grow",
