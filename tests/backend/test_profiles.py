@@ -259,7 +259,8 @@ def test_the_check_previews_an_upload_and_stores_nothing(therapist, viewer, admi
     c = r.json()
     assert (c["rows"], c["has_force"], c["duration_s"]) == (4755, False, pytest.approx(47.54))
     assert c["feasibility"]["verdict"] == "evasion" and c["feasibility"]["singular_rows"] == [[1441, 3615]]
-    assert len(c["plot"]["t"]) == len(c["plot"]["omega_min_deg"]) == 4755
+    # the preview's series are cut like a stored profile's plot: at most 2000 points, extremes kept
+    assert len(c["plot"]["t"]) == len(c["plot"]["omega_min_deg"]) == 1902
     assert min(c["plot"]["omega_min_deg"][1440:3615]) < 2.0
     bad = therapist.post("/profiles/check", files={"position": ("p.txt", POSE + "0.1 0.2 abc 0.3\n")})
     assert bad.status_code == 422 and "row 2" in bad.json()["detail"][0]["msg"], bad.text
