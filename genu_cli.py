@@ -110,8 +110,8 @@ def cmd_fk(args: argparse.Namespace) -> int:
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from controlcore.demo import run_demo
-    from controlcore.profiles import TableError, lab_table, read_table
-    from controlcore.tracking import validate_profile
+    from controlcore.profiles import TableError, validate_profile
+    from controlcore.tables import lab_table, read_table
     from drivers.sim.driver import SimRobot
     from drivers.sim.patient import PatientSpec
 
@@ -200,7 +200,7 @@ def _run_simulation(profile, force, patient, evader: bool, out: str, seed: int, 
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from controlcore.profiles import lab_table
+    from controlcore.tables import lab_table
     from drivers.sim.patient import PatientSpec
 
     if args.name == "T1":
@@ -213,8 +213,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from controlcore.profiles import FORCE_COLUMNS, TableError, read_table
-    from controlcore.tracking import validate_profile
+    from controlcore.profiles import FORCE_COLUMNS, TableError, validate_profile
+    from controlcore.tables import read_table
     from drivers.sim.patient import PatientSpec
 
     dt = 0.01 if args.dt is None else args.dt

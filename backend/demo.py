@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from backend.crud.patients import create_patient
 from backend.crud.profiles import create_profile
 from backend.crud.users import create_user
-from controlcore.profiles import LAB_TABLES
+from controlcore.tables import LAB_TABLES
 from db.models import Patient, Profile, User
 
 DEMO_USER = "demo"

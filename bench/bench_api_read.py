@@ -61,7 +61,7 @@ import numpy as np
 from _api import login, running_api, token
 from _record import record
 
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 
 GOAL_MS = 50.0
 THINK_S = (0.1, 1.0)

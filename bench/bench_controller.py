@@ -24,8 +24,8 @@ from _record import record
 
 from controlcore.controller import Controller, ControllerConfig
 from controlcore.experiment import run
-from controlcore.profiles import lab_table
 from controlcore.service import REALTIME_PRIORITY
+from controlcore.tables import lab_table
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
 

@@ -45,7 +45,7 @@ from _record import record  # noqa: E402
 
 from controlcore.dmp import DMP as GenuDMP  # noqa: E402
 from controlcore.dmp import design_msd  # noqa: E402
-from controlcore.profiles import lab_table  # noqa: E402
+from controlcore.tables import lab_table  # noqa: E402
 
 try:
     from movement_primitives.dmp import DMP as MPDMP

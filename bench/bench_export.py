@@ -31,7 +31,7 @@ from _record import record
 
 from backend import records
 from controlcore.kinematics import evaluate_pose
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 from controlcore.wire import log_line, state_message
 
 GOAL_S = 2.0

@@ -27,8 +27,8 @@ import numpy as np
 import zenoh
 from _record import record
 
-from controlcore.profiles import lab_table
 from controlcore.service import zenoh_config
+from controlcore.tables import lab_table
 
 
 def bare_loop(seconds: float) -> np.ndarray:

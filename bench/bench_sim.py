@@ -13,7 +13,7 @@ import numpy as np
 from _record import record
 
 from controlcore.pdg import PDGController
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 from controlcore.tracking import track
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec

@@ -56,8 +56,8 @@ def publish(port: int) -> None:
 
     from controlcore import kinematics as kin
     from controlcore import wire
-    from controlcore.profiles import lab_table
     from controlcore.service import zenoh_config
+    from controlcore.tables import lab_table
 
     table = lab_table("T1")
     ind = [kin.evaluate_pose(y) for y in table[::10]]

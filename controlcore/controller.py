@@ -37,7 +37,7 @@ from controlcore.kinematics import (
 )
 from controlcore.linalg4 import solve4_many
 from controlcore.pdg import PDGController, PDGGains
-from controlcore.tracking import reference_lengths
+from controlcore.profiles import reference_lengths
 
 __all__ = ["Controller", "ControllerConfig", "Measurement", "TickOutput"]
 
@@ -143,6 +143,7 @@ class TickOutput:
     sing_pin: bool
     phase: float  # canonical phase x
     progress: float  # 0-1 through the exercise
+    status: str | None = None  # None: a good tick; else why not (Controller.update: tau is zero, the loop faults)
 
 
 class Controller:
@@ -166,6 +167,8 @@ class Controller:
         self._q_lo = list(cfg.geom.q_min)
         self._q_hi = list(cfg.geom.q_max)
         self.q_demo = q_d
+        self.y_demo = y_d
+        self._q_hold = q_d[0]
 
     def start(self, q_meas: ArrayLike) -> None:
         """Seed the DMP and PD+G from the measured lengths (at rest); clear every coupling state."""
@@ -179,6 +182,55 @@ class Controller:
     @property
     def finished(self) -> bool:
         return self.dmp.n >= self.rows - 1
+
+    @property
+    def row(self) -> int:
+        """The profile row the phase has reached (0 to rows - 1)."""
+        return min(self.dmp.n, self.rows - 1)
+
+    @property
+    def progress(self) -> float:
+        """0-1 through the exercise."""
+        return min(1.0, self.dmp.n / (self.rows - 1))
+
+    @property
+    def phase(self) -> float:
+        """The canonical phase x (eq. 4): 1 at the start, decaying towards 0."""
+        return self.dmp.x
+
+    @property
+    def y_ref(self) -> Array:
+        """The profile's pose at the row the phase has reached (what the exercise asks for now)."""
+        return self.y_demo[self.row]
+
+    def update(self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False) -> TickOutput:
+        """The loop's step: ``tick`` (or ``hold``), checked, and never raising.
+
+        A period that is not the controller's, an exception or a command that is not finite comes back as
+        a TickOutput whose ``status`` says why, with zero forces: the loop brakes and faults on it.
+        """
+        if abs(dt - self.config.dt_s) > 1e-9:
+            return self._failed(m, f"the loop's period {dt:g} s is not the controller's dt_s {self.config.dt_s:g} s")
+        try:
+            out = self.hold(m) if hold else self.tick(m, rate)
+        except Exception as exc:  # the hot path must not raise into the loop: its fault names the cause
+            return self._failed(m, f"internal error in the controller: {type(exc).__name__}: {exc}")
+        t0, t1, t2, t3 = out.tau.tolist()
+        isfinite = math.isfinite
+        if not (isfinite(t0) and isfinite(t1) and isfinite(t2) and isfinite(t3)):
+            return self._failed(m, "the controller's actuator command is not finite")
+        return out
+
+    def _failed(self, m: Measurement, why: str) -> TickOutput:
+        try:
+            ind = evaluate_pose(m.y, self.config.geom)
+        except (ValueError, ArithmeticError):
+            nan = math.nan
+            ind = PoseIndices(np.full(4, nan), np.full((4, 4), nan), nan, np.full(6, nan), nan, (0, 0))
+        zero = np.zeros(4)
+        return TickOutput(
+            zero, self._q_hold, zero, ind, zero, zero, zero, zero, False, False, self.phase, self.progress, why
+        )
 
     def hold(self, m: Measurement) -> TickOutput:
         """Pause: PD+G on the last reference at zero velocity; the phase and every coupling state frozen."""
@@ -198,7 +250,7 @@ class Controller:
             evader_active=False,
             sing_pin=False,
             phase=self.dmp.x,
-            progress=min(1.0, self.dmp.n / (self.rows - 1)),
+            progress=self.progress,
         )
 
     def tick(self, m: Measurement, rate: float = 1.0) -> TickOutput:

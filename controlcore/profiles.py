@@ -1,4 +1,4 @@
-"""Exercise tables: the lab's plain-text format and CSV with a header.
+"""Exercise tables: the lab's plain-text format and CSV with a header, parsed from text and checked.
 
 A table holds one row per control period and four columns: a pose (xm, zm, theta, psi) [m, m, rad, rad]
 or a force reference on the 4 DOF (f_xm, f_zm, m_theta, m_psi) [N, N, N·m, N·m].  The lab's format has no
@@ -9,36 +9,27 @@ name the row (the file's line, as an editor shows it) and the column.
 
 from __future__ import annotations
 
-import gzip
 import io
 import math
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
+from controlcore.kinematics import check_pose, inverse_kinematics, limit_violations
+from controlcore.kinematics import within_limits as kinematics_within_limits
+
 __all__ = [
     "FORCE_COLUMNS",
-    "LAB_TABLES",
     "POSE_COLUMNS",
     "TableError",
-    "lab_table",
     "parse_table",
-    "read_table",
+    "reference_lengths",
+    "validate_profile",
 ]
 
 POSE_COLUMNS = ("xm", "zm", "theta", "psi")
 FORCE_COLUMNS = ("f_xm", "f_zm", "m_theta", "m_psi")
 TIME_COLUMNS = ("t", "t_s", "time")
-MAX_TABLE_BYTES = 64 * 1024 * 1024
-
-# The lab's reference tables shipped with the package (shared/data/lab/README.md says what they are).
-LAB_TABLES = {
-    "T1": "ref_cart_TRR15_CF1_VS1",
-    "T2": "ref_cart_TE0_CF1_VFS1",
-    "T2_force": "ref_Fent_TE0_CF1_VFS1",
-}
 
 Array = NDArray[np.float64]
 
@@ -121,25 +112,26 @@ def parse_table(
     return out
 
 
-def read_table(path: str | Path, columns: tuple[str, ...] = POSE_COLUMNS, dt_s: float | None = None) -> Array:
-    """A table file (see parse_table); refused above MAX_TABLE_BYTES or when not UTF-8 text."""
-    p = Path(path)
-    try:
-        if p.stat().st_size > MAX_TABLE_BYTES:
-            raise TableError(f"{p.name} is larger than {MAX_TABLE_BYTES // (1024 * 1024)} MB")
-        text = p.read_text(encoding="utf-8-sig")  # the byte-order mark spreadsheets put before "CSV UTF-8"
-    except FileNotFoundError:
-        raise TableError(f"no such file: {p}") from None
-    except IsADirectoryError:
-        raise TableError(f"{p} is a directory, not a table") from None
-    except UnicodeDecodeError:
-        raise TableError(f"{p.name} is not a text table") from None
-    return parse_table(text, columns, p.name, dt_s)
+def validate_profile(profile: Array, within_limits: bool = False) -> None:
+    """Raise ValueError naming the first row (1-based) that is not an assemblable pose, or (with
+    ``within_limits``) that leaves the actuator ranges or joint limits."""
+    if profile.ndim != 2 or profile.shape[1] != 4 or len(profile) == 0:
+        raise ValueError(f"a position profile has shape (N, 4) with N >= 1, got {profile.shape}")
+    for row, y in enumerate(profile):
+        try:
+            check_pose(y)
+        except ValueError as exc:
+            raise ValueError(f"row {row + 1}: {exc}") from None
+    if within_limits:
+        ok = kinematics_within_limits(profile)
+        if not ok.all():
+            row = int(np.flatnonzero(~ok)[0])
+            raise ValueError(f"row {row + 1}: {limit_violations(profile[row])[0]}")
 
 
-def lab_table(key: str) -> Array:
-    """One of the lab's tables shipped with the package: "T1", "T2" or "T2_force" (dt = 0.01 s)."""
-    stem = LAB_TABLES[key]
-    raw = resources.files("controlcore").joinpath(f"data/{stem}.txt.gz").read_bytes()
-    columns = FORCE_COLUMNS if key.endswith("force") else POSE_COLUMNS
-    return parse_table(gzip.decompress(raw).decode("utf-8"), columns, f"{stem}.txt")
+def reference_lengths(profile: Array, dt_s: float) -> tuple[Array, Array]:
+    """q_ref = IK(y_ref) per row [m] and its central-difference rate [m/s]."""
+    validate_profile(profile)
+    q = inverse_kinematics(profile)
+    qd = np.gradient(q, dt_s, axis=0) if len(q) > 1 else np.zeros_like(q)
+    return q, qd

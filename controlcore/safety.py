@@ -1,7 +1,8 @@
 """Watchdogs of the control core, checked on every tick while a session moves the robot.
 
-Each check names its cause in one sentence; the service answers any of them with a controlled stop
-(actuators braked at their current lengths: zero velocity) and a fault event.
+Each check names its cause in one sentence; the loop (controlcore.loop) answers any of them with a
+controlled stop (actuators braked at their current lengths: zero velocity) and a fault record, whether it
+runs the core on real time or a rehearsal on the simulated clock.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from controlcore.interfaces import PoseSample, WrenchSample
-from controlcore.kinematics import PAPER_GEOMETRY, FKError, Geometry, forward_kinematics
+from controlcore.kinematics import PAPER_GEOMETRY, FKError, FKTracker, Geometry
 
 __all__ = ["SafetyLimits", "Watchdog"]
 
@@ -39,19 +40,24 @@ class SafetyLimits:
 
 
 class Watchdog:
-    """Stateful checks: the FK warm start and how long each slow condition has lasted."""
+    """Stateful checks: the FK warm start and how long each slow condition has lasted.
+
+    One call per tick of a moving session, so it works on plain floats (a numpy call on 4 floats costs
+    several times its arithmetic) and keeps the encoders' FK warm-started (kinematics.FKTracker).
+    """
 
     def __init__(self, limits: SafetyLimits, tau_max_n: float, geom: Geometry = PAPER_GEOMETRY) -> None:
         self.limits = limits
         self.tau_max_n = tau_max_n
         self.geom = geom
-        self._q_lo = np.array(geom.q_min)
-        self._q_hi = np.array(geom.q_max)
-        self._range = np.array(limits.wrench_range)
+        self._q_lo = list(geom.q_min)
+        self._q_hi = list(geom.q_max)
+        self._range = list(limits.wrench_range)
         self.reset(None, 0.0)
 
     def reset(self, y: Array | None, now_s: float) -> None:
-        self._y_fk = None if y is None else np.array(y, dtype=float)
+        """A new session from pose ``y`` (None: from the first pose checked) at ``now_s``."""
+        self._fk: FKTracker | None = None if y is None else FKTracker(y, self.geom)
         self._low_since: float | None = None
         self._sat_since: float | None = None
         self._start = now_s
@@ -61,26 +67,31 @@ class Watchdog:
     ) -> str | None:
         """The first failed check, as a sentence, or None."""
         lim = self.limits
+        isfinite = math.isfinite
         if now_s - pose.t_s > lim.stale_s:
             return f"stale pose: no motion-capture sample for {1e3 * (now_s - pose.t_s):.0f} ms"
         if now_s - wrench.t_s > lim.stale_s:
             return f"stale wrench: no force/torque sample for {1e3 * (now_s - wrench.t_s):.0f} ms"
-        if not pose.valid or not np.all(np.isfinite(pose.y)):
+        y = pose.y.tolist()
+        if not pose.valid or not all(map(isfinite, y)):
             return "invalid pose: the motion capture lost the platform"
-        if not np.all(np.isfinite(q)):
+        ql = q.tolist()
+        if not all(map(isfinite, ql)):
             return "invalid encoder reading (not a number)"
-        if not np.all(np.isfinite(wrench.wrench)):
+        w = wrench.wrench.tolist()
+        if not all(map(isfinite, w)):
             return "invalid force/torque reading (not a number)"
-        over = np.flatnonzero(np.abs(wrench.wrench) > self._range)
-        if over.size:
-            axis = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")[int(over[0])]
-            return f"force/torque reading {axis} = {wrench.wrench[over[0]]:.1f} beyond the sensor's range"
-        out = np.flatnonzero((q < self._q_lo) | (q > self._q_hi))
-        if out.size:
-            i = int(out[0])
-            return f"actuator {i + 1} beyond its range: q = {q[i]:.4f} m"
+        for i, (v, r) in enumerate(zip(w, self._range, strict=True)):
+            if abs(v) > r:
+                axis = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")[i]
+                return f"force/torque reading {axis} = {v:.1f} beyond the sensor's range"
+        for i, (v, lo, hi) in enumerate(zip(ql, self._q_lo, self._q_hi, strict=True)):
+            if v < lo or v > hi:
+                return f"actuator {i + 1} beyond its range: q = {v:.4f} m"
         try:
-            self._y_fk = forward_kinematics(q, pose.y if self._y_fk is None else self._y_fk, self.geom).y
+            if self._fk is None:
+                self._fk = FKTracker(y, self.geom)
+            self._fk.update(ql)
         except FKError as exc:
             return f"forward kinematics of the encoders failed: {exc}"
         if omega_min_deg < lim.omega_unrecoverable_deg:
@@ -89,11 +100,12 @@ class Watchdog:
                 return f"Omega_min {omega_min_deg:.2f} deg below {lim.omega_unrecoverable_deg} deg: not recovering"
         else:
             self._low_since = None
-        if tau is not None and np.any(np.abs(tau) >= self.tau_max_n):
+        t = None if tau is None else tau.tolist()
+        if t is not None and max(map(abs, t)) >= self.tau_max_n:
             self._sat_since = now_s if self._sat_since is None else self._sat_since
             if now_s - self._sat_since >= lim.saturation_s - 1e-9:
-                i = int(np.argmax(np.abs(tau)))
-                return f"actuator {i + 1} saturated at {tau[i]:+.0f} N"
+                i = max(range(4), key=lambda k: abs(t[k]))
+                return f"actuator {i + 1} saturated at {t[i]:+.0f} N"
         else:
             self._sat_since = None
         return None

@@ -14,7 +14,7 @@ from controlcore.dynamics import pose_to_platform_wrench
 from controlcore.evader import EvaderParams
 from controlcore.kinematics import forward_kinematics, inverse_kinematics, jacobian
 from controlcore.pdg import PDGGains
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
 

@@ -11,9 +11,9 @@ import time
 import pytest
 import zenoh
 
-from controlcore.profiles import lab_table
 from controlcore.service import zenoh_config
 from controlcore.sessionlog import read_log
+from controlcore.tables import lab_table
 from tests.test_cli import GENU, assert_usage_error, genu
 from tests.test_service import free_port
 

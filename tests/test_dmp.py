@@ -12,7 +12,7 @@ from scipy.signal import cont2discrete
 
 from controlcore.dmp import DMP, PhaseBasis, design_msd, zoh_coefficients, zoh_msd, zoh_position, zoh_step
 from controlcore.kinematics import inverse_kinematics
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 
 # omega_n t at which 1 - (1 + u) e^-u reaches 98 %, solved here independently of the module's constant.
 U_2PCT = brentq(lambda u: (1.0 + u) * math.exp(-u) - 0.02, 1.0, 20.0)

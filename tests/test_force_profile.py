@@ -7,7 +7,7 @@ import pytest
 
 from controlcore.dmp import DMP, design_msd
 from controlcore.force_profile import ForceProfile, admittance_error
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 
 DT = 0.01
 

@@ -27,7 +27,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS, TIME_COLUMNS, TableError, parse_table, read_table
+from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS, TIME_COLUMNS, TableError, parse_table
+from controlcore.tables import read_table
 from drivers.natnet._wire import (
     NatNetError,
     parse_frame,

@@ -5,14 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controlcore.profiles import (
-    FORCE_COLUMNS,
-    LAB_TABLES,
-    TableError,
-    lab_table,
-    parse_table,
-    read_table,
-)
+from controlcore.profiles import FORCE_COLUMNS, TableError, parse_table
+from controlcore.tables import LAB_TABLES, lab_table, read_table
 
 
 def test_lab_files_read_as_tables(lab_dir):

@@ -29,10 +29,10 @@ import numpy as np
 import pytest
 import zenoh
 
-from controlcore.profiles import lab_table
 from controlcore.safety import SafetyLimits
 from controlcore.service import CoreService, ServiceConfig, zenoh_config
 from controlcore.sessionlog import LogContent, read_log
+from controlcore.tables import lab_table
 from drivers.natnet import Y_UP_TO_F, NatNetClient, NatNetConfig
 from drivers.netft import NetFTClient, NetFTConfig
 from drivers.sim.patient import PatientSpec

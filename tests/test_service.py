@@ -13,9 +13,9 @@ import pytest
 import zenoh
 
 from controlcore import wire
-from controlcore.profiles import lab_table
 from controlcore.service import CoreService, ServiceConfig, zenoh_config
 from controlcore.sessionlog import read_log
+from controlcore.tables import lab_table
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
 

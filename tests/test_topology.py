@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 import zenoh
 
-from controlcore.profiles import lab_table
 from controlcore.service import zenoh_config
 from controlcore.sessionlog import read_log
+from controlcore.tables import lab_table
 from tests.backend.test_cli_backend import environ
 from tests.test_cli import GENU
 

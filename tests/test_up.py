@@ -13,7 +13,7 @@ import httpx
 import pytest
 from sqlalchemy import text
 
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 from db.engine import make_engine
 from tests.backend.test_cli_backend import GENU, environ
 from tests.test_service import free_port

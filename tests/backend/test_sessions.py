@@ -16,9 +16,9 @@ import httpx
 import numpy as np
 import pytest
 
-from controlcore.profiles import lab_table
 from controlcore.service import CoreService, ServiceConfig, zenoh_config
 from controlcore.sessionlog import read_log
+from controlcore.tables import lab_table
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
 from tests.backend.conftest import BACKENDS, create_account, fresh_database

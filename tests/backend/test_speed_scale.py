@@ -11,7 +11,7 @@ import pytest
 from backend.crud.schedules import resample, run_rows
 from backend.crud.sessions import load_request
 from backend.feasibility import to_bytes
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 from db.models import Profile
 from tests.backend.conftest import new_patient, unique
 
