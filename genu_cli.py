@@ -131,7 +131,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise UsageError(f"the profile's {exc}") from None
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=args.seed)
-    return run_demo(robot, robot.advance, profile, name, speed=args.speed)
+    return run_demo(robot, lambda: robot.time_s, robot.advance, profile, name, speed=args.speed)
 
 
 class _Progress:
@@ -173,7 +173,7 @@ def _run_simulation(profile, force, patient, evader: bool, out: str, seed: int, 
         raise UsageError(str(exc)) from None
     robot = SimRobot(profile[0], patient, seed=seed)
     progress = _Progress(title)
-    trace = run(robot, robot.advance, controller, profile, on_tick=progress)
+    trace = run(robot, controller, lambda: robot.time_s, robot.advance, on_tick=progress)
     progress.close()
     result = metrics(trace, dt_s)
     result["experiment"] = title

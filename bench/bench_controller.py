@@ -53,9 +53,9 @@ def main() -> None:
     active: list[bool] = []
     clock, thread_clock = time.perf_counter_ns, time.thread_time_ns
 
-    def timed(m):
+    def timed(m, rate=1.0):
         c0, t0 = thread_clock(), clock()
-        out = tick(m)
+        out = tick(m, rate)
         t1, c1 = clock(), thread_clock()
         times.append(t1 - t0)
         cpu.append(c1 - c0)
@@ -63,14 +63,14 @@ def main() -> None:
         return out
 
     controller.tick = timed  # type: ignore[method-assign]
-    run(robot, robot.advance, controller, profile)
+    run(robot, controller, lambda: robot.time_s, robot.advance)
     t = np.array(times) / 1e3
     c = np.array(cpu) / 1e3
     a = np.array(active)
 
     robot = SimRobot(profile[0], PatientSpec(), seed=0)
     gc.collect()
-    trace = run(robot, robot.advance, Controller(profile, None, ControllerConfig()), profile)
+    trace = run(robot, Controller(profile, None, ControllerConfig()), lambda: robot.time_s, robot.advance)
     sim_s = len(trace.data) * 0.01
 
     print(f"CPUs {os.cpu_count()}, load {os.getloadavg()[0]:.2f}, FIFO priority {'on' if fifo else 'refused'}")

@@ -1,8 +1,9 @@
-"""Simulation speed: the simulated robot tracking the whole lab T1 table under PD+G, unpaced.
+"""Simulation speed: the simulated robot tracking the lab T1 table under PD+G, unpaced.
 
 Run: .venv/bin/python bench/bench_sim.py
-Prints the plant step, one 10 ms advance (5 plant steps of 2 ms), the PD+G command, and the whole T1 run
-as a multiple of real time.
+Prints the plant step, one 10 ms advance (5 plant steps of 2 ms), the PD+G command, and the T1 run through
+the control loop (controlcore.tracking) as a multiple of real time.  Without the evader the loop's
+watchdog stops T1 in the limbs 3-4 singularity (Omega_min below 0.5 deg, about 17 s in), as the core would.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def main() -> None:
 
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
     t0 = time.perf_counter()
-    n = sum(1 for _ in track(robot, robot.advance, profile, PDGController()))
+    n = len(track(robot, lambda: robot.time_s, robot.advance, profile, PDGController()))
     wall = time.perf_counter() - t0
     sim_s = n * 0.01
     print(f"T1 under PD+G: {n} ticks ({sim_s:.2f} s simulated) in {wall:.2f} s wall = {sim_s / wall:.1f}x real time")

@@ -184,6 +184,11 @@ class Controller:
         return self.dmp.n >= self.rows - 1
 
     @property
+    def tau_max_n(self) -> float:
+        """The actuators' force limit the PD+G saturates at [N] (the watchdog's saturation level)."""
+        return self.config.pdg.tau_max_n
+
+    @property
     def row(self) -> int:
         """The profile row the phase has reached (0 to rows - 1)."""
         return min(self.dmp.n, self.rows - 1)

@@ -1,7 +1,8 @@
 """``genu demo``: the combined controller (DMP + admittance + Type II evader + PD+G) running an exercise
-on a robot in real time, printing the live singularity indices twice a second.
+on a robot through the control loop (controlcore.loop, simulated clock paced to real time or unpaced, the
+core's watchdogs), printing the live singularity indices twice a second.
 
-The robot and its ``advance`` are injected by the caller (the CLI passes the simulator), so this
+The robot, its clock and ``advance`` are injected by the caller (the CLI passes the simulator), so this
 module never knows which robot it drives.
 """
 
@@ -15,8 +16,9 @@ from typing import TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from controlcore.controller import Controller, ControllerConfig, Measurement, TickOutput
+from controlcore.controller import Controller, ControllerConfig, TickOutput
 from controlcore.interfaces import Robot
+from controlcore.loop import Loop, Record, RunState, SimClock, TickRecord, Transition
 
 __all__ = ["run_demo"]
 
@@ -37,13 +39,14 @@ def _line(t_s: float, y: NDArray[np.float64], out: TickOutput, dev_m: float, cfg
 
 def run_demo(
     robot: Robot,
+    now: Callable[[], float],
     advance: Callable[[float], None],
     profile: NDArray[np.float64],
     name: str,
     speed: float = 1.0,
     out: TextIO = sys.stdout,
 ) -> int:
-    """Run ``profile`` with the paper's controller; pace at ``speed`` x real time (0 = unpaced)."""
+    """Run ``profile`` with the paper's controller on the loop; pace at ``speed`` x real time (0 = unpaced)."""
     controller = Controller(profile)
     cfg = controller.config
     dt = cfg.dt_s
@@ -52,35 +55,35 @@ def run_demo(
         f"Type II evader + PD+G; thresholds Omega_lim {cfg.evader.omega_lim_deg} deg, |J_D|_lim {cfg.evader.det_lim}\n"
     )
     every = round(PRINT_EVERY_S / dt)
-    robot.tare()
-    robot.enable()
-    controller.start(robot.read_positions())
-    start = time.perf_counter()
-    om_low, det_low, dev_max = np.inf, np.inf, 0.0
-    engaged = 0
-    for k in range(controller.rows):
-        q = robot.read_positions()
-        y = robot.read_pose().y
-        res = controller.tick(Measurement(q, y, robot.read_wrench().wrench))
-        robot.command_force(res.tau)
-        dev = float(np.abs(q - controller.q_demo[k]).max())
-        om_low = min(om_low, res.indices.omega_min_deg)
-        det_low = min(det_low, abs(res.indices.det_jd))
-        dev_max = max(dev_max, dev)
-        engaged += bool(np.abs(res.f_eva).max() > 0)
-        if k % every == 0 or k == controller.rows - 1:
-            out.write(_line(k * dt, y, res, dev, cfg) + "\n")
+    seen = {"k": 0, "om": np.inf, "det": np.inf, "dev": 0.0, "engaged": 0}
+    ended: list[str] = []
+
+    def listen(rec: Record) -> None:
+        if type(rec) is Transition and rec.to == RunState.FAULTED:
+            ended.append(rec.text)
+        if type(rec) is not TickRecord or rec.out is None:
+            return
+        res, k = rec.out, seen["k"]
+        dev = float(np.abs(rec.q - controller.q_demo[min(k, controller.rows - 1)]).max())
+        seen["om"] = min(seen["om"], res.indices.omega_min_deg)
+        seen["det"] = min(seen["det"], abs(res.indices.det_jd))
+        seen["dev"] = max(seen["dev"], dev)
+        seen["engaged"] += bool(np.abs(res.f_eva).max() > 0)
+        if k % every == 0 or rec.state != RunState.RUNNING:
+            out.write(_line(k * dt, rec.y, res, dev, cfg) + "\n")
             out.flush()
-        advance(dt)
-        if speed > 0.0:
-            pause = start + (k + 1) * dt / speed - time.perf_counter()
-            if pause > 0.0:
-                time.sleep(pause)
-    robot.brake()
+        seen["k"] = k + 1
+
+    loop = Loop(robot, dt, SimClock(dt, speed), now=now, advance=advance, listener=listen)
+    robot.tare()
+    start = time.perf_counter()
+    for verb, arg in (("load", (controller, "demo")), ("start", None)):
+        loop.apply(verb, arg)
+    loop.run_session()
     wall = time.perf_counter() - start
     out.write(
-        f"done: {controller.rows} ticks in {wall:.2f} s wall | Omega_min lowest {om_low:.3f} deg "
-        f"| |det J_D| lowest {det_low:.4f} | evader engaged {engaged * dt:.2f} s | largest departure from the "
-        f"reference {dev_max * 1e3:.2f} mm\n"
+        f"done: {seen['k']} ticks in {wall:.2f} s wall | Omega_min lowest {seen['om']:.3f} deg "
+        f"| |det J_D| lowest {seen['det']:.4f} | evader engaged {seen['engaged'] * dt:.2f} s | largest departure "
+        f"from the reference {seen['dev'] * 1e3:.2f} mm" + (f" | FAULTED: {ended[0]}" if ended else "") + "\n"
     )
     return 0

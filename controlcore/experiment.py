@@ -1,9 +1,9 @@
-"""Running the combined controller on a robot in simulated time, with a trace and the paper's metrics.
+"""Running a controller on a robot on the simulated clock, with a trace and the paper's metrics.
 
-The robot and ``advance`` are injected (the CLI passes the simulator): this module never knows which
-robot it drives.  Besides the controller, the runner watches the robot as an operator would: FK of the
-encoders warm-started every tick, the encoder lengths against the actuator ranges, and Omega_min against
-0.1 deg; any of them ends the run as diverged, with the brakes applied.
+The run is controlcore.loop's, as the core's is: the same watchdogs (controlcore.safety), the same
+states, the same safe stop; a watchdog's fault ends the run as diverged, with the brakes applied and the
+fault's sentence as the reason.  The robot, its clock and ``advance`` are injected (the CLI and the
+rehearsal worker pass the simulator): this module never knows which robot it drives.
 """
 
 from __future__ import annotations
@@ -12,123 +12,88 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from controlcore.controller import Controller, Measurement
+from controlcore.controller import Controller
+from controlcore.figures import write_figures
 from controlcore.interfaces import Robot
-from controlcore.kinematics import FKError, FKTracker
+from controlcore.loop import Loop, Record, RunState, SimClock, TickRecord, Transition
+from controlcore.safety import SafetyLimits
+from controlcore.trace import TRACE_COLUMNS, Trace
 
-__all__ = ["DIVERGED_OMEGA_DEG", "TRACE_COLUMNS", "Trace", "metrics", "run", "write_outputs"]
+__all__ = ["TRACE_COLUMNS", "Trace", "metrics", "run", "write_outputs"]
 
 Array = NDArray[np.float64]
-
-DIVERGED_OMEGA_DEG = 0.1
-
-TRACE_COLUMNS = (
-    ["t_s"]
-    + [f"y_ref_{c}" for c in ("xm", "zm", "theta", "psi")]
-    + [f"y_{c}" for c in ("xm", "zm", "theta", "psi")]
-    + [f"q_demo_{i}" for i in range(1, 5)]
-    + [f"q_ref_{i}" for i in range(1, 5)]
-    + [f"q_{i}" for i in range(1, 5)]
-    + ["omega_min_deg", "pair_i", "pair_j", "det_jd"]
-    + [f"f_eva_{i}" for i in range(1, 5)]
-    + [f"f_adm_{i}" for i in range(1, 5)]
-    + [f"wrench_{c}" for c in ("fx", "fy", "fz", "mx", "my", "mz")]
-    + [f"patient_{c}" for c in ("xm", "zm", "theta", "psi")]
-    + ["evader_active", "sing_pin"]
-)
-
-
-@dataclass
-class Trace:
-    """One row per tick, columns as TRACE_COLUMNS (units: s, m, rad, deg, N, N·m)."""
-
-    data: Array
-    diverged: bool
-    reason: str | None
-    wall_s: float
-    direction_flips: int = 0  # the evader's direction changes within one pair (look-ahead horizon check)
-
-    def column(self, name: str) -> Array:
-        return self.data[:, TRACE_COLUMNS.index(name)]
-
-    def columns(self, group: str) -> Array:
-        """The four (or six) columns of a group: "y_ref", "y", "q_demo", "q_ref", "q", "f_eva", ..."""
-        idx = [i for i, c in enumerate(TRACE_COLUMNS) if c.rsplit("_", 1)[0] == group]
-        return self.data[:, idx]
 
 
 def run(
     robot: Robot,
-    advance: Callable[[float], None],
     controller: Controller,
-    y_ref: Array,
-    extra_ticks: int = 0,
+    now: Callable[[], float],
+    advance: Callable[[float], None],
     on_tick: Callable[[int, int], None] | None = None,
+    on_record: Callable[[Record], None] | None = None,
+    limits: SafetyLimits | None = None,
+    session: str = "experiment",
 ) -> Trace:
-    """Tare, start and run ``controller`` for the profile's rows plus ``extra_ticks`` of hold."""
+    """Tare, load, start and run ``controller`` through its profile on the simulated clock.
+
+    ``now`` is the robot's clock [s] and ``advance`` moves it on by one period; ``on_tick(k, rows)`` follows
+    the progress and ``on_record`` sees every record of the loop (as the core's telemetry does).
+    """
     dt = controller.config.dt_s
-    geom = controller.config.geom
     rows = controller.rows
-    ticks = rows + extra_ticks
-    robot.tare()
-    robot.enable()
-    controller.start(robot.read_positions())
-    fk = FKTracker(robot.read_pose().y, geom)  # forward_kinematics warm-started from its last pose
-    q_lo, q_hi = list(geom.q_min), list(geom.q_max)
-    # What each tick read and computed, made the trace's columns at the end (the arrays are the
+    # What each running tick read and computed, made the trace's columns at the end (the arrays are the
     # tick's own: the robot's samples and the controller's outputs are new arrays every tick).
     kept: list[tuple] = []
     keep = kept.append
-    reason = None
+    reason: list[str] = []
+
+    def listen(rec: Record) -> None:
+        if type(rec) is TickRecord:
+            out = rec.out
+            if out is not None:
+                ind = out.indices
+                keep(
+                    (
+                        rec.y,
+                        rec.q,
+                        rec.wrench,
+                        out.q_ref,
+                        out.f_eva,
+                        out.f_adm,
+                        out.f_meas,
+                        ind.omega_min_deg,
+                        ind.pair,
+                        ind.det_jd,
+                        out.evader_active,
+                        out.sing_pin,
+                    )
+                )
+                if on_tick is not None:
+                    on_tick(len(kept) - 1, rows)
+        elif type(rec) is Transition and rec.to == RunState.FAULTED and rec.cause is not None:
+            reason.append(rec.cause)
+        if on_record is not None:
+            on_record(rec)
+
+    loop = Loop(robot, dt, SimClock(dt), now=now, advance=advance, limits=limits, listener=listen)
+    robot.tare()
     start = time.perf_counter()
-    for k in range(ticks):
-        q = robot.read_positions()
-        y = robot.read_pose().y
-        wrench = robot.read_wrench().wrench
-        out = controller.tick(Measurement(q, y, wrench))
-        robot.command_force(out.tau)
-        ind = out.indices
-        keep(
-            (
-                y,
-                q,
-                wrench,
-                out.q_ref,
-                out.f_eva,
-                out.f_adm,
-                out.f_meas,
-                ind.omega_min_deg,
-                ind.pair,
-                ind.det_jd,
-                out.evader_active,
-                out.sing_pin,
-            )
-        )
-        if on_tick is not None:
-            on_tick(k, ticks)
-        ql = q.tolist()
-        reason = _watch(robot, q_lo, q_hi, ql, ind.omega_min_deg)
-        if reason is not None:
-            robot.brake()
-            break
-        try:
-            fk.update(ql)
-        except FKError as exc:
-            reason = f"FK of the encoders failed: {exc}"
-            robot.brake()
-            break
-        advance(dt)
+    for verb, arg in (("load", (controller, session)), ("start", None)):
+        reply = loop.apply(verb, arg)
+        if not reply.ok:
+            raise ValueError(f"the loop refused {verb}: {reply.reason}")
+    loop.run_session()
     wall = time.perf_counter() - start
-    return Trace(_trace_table(kept, dt, y_ref, controller), reason is not None, reason, wall, controller.evader.flips)
+    why = reason[0] if reason else None
+    return Trace(_trace_table(kept, dt, controller), why is not None, why, wall, controller.evader.flips)
 
 
-def _trace_table(kept: list[tuple], dt: float, y_ref: Array, controller: Controller) -> Array:
+def _trace_table(kept: list[tuple], dt: float, controller: Controller) -> Array:
     """The (ticks, TRACE_COLUMNS) table of what run kept per tick."""
     n = len(kept)
     if n == 0:
@@ -140,7 +105,7 @@ def _trace_table(kept: list[tuple], dt: float, y_ref: Array, controller: Control
     data = np.column_stack(
         (
             k * dt,
-            np.asarray(y_ref, dtype=float)[row],
+            controller.y_demo[row],
             np.array(y, dtype=float),
             controller.q_demo[row],
             np.array(q_ref, dtype=float),
@@ -158,18 +123,6 @@ def _trace_table(kept: list[tuple], dt: float, y_ref: Array, controller: Control
     )
     assert data.shape == (n, len(TRACE_COLUMNS))
     return data
-
-
-def _watch(robot: Robot, q_lo: list[float], q_hi: list[float], q: list[float], omega_min_deg: float) -> str | None:
-    if omega_min_deg < DIVERGED_OMEGA_DEG:
-        return f"Omega_min reached {omega_min_deg:.3f} deg"
-    (q0, q1, q2, q3), (l0, l1, l2, l3), (h0, h1, h2, h3) = q, q_lo, q_hi
-    if q0 < l0 or q1 < l1 or q2 < l2 or q3 < l3 or q0 > h0 or q1 > h1 or q2 > h2 or q3 > h3:
-        return "an actuator left its range"
-    fault = robot.fault()
-    if fault is not None:
-        return fault
-    return None
 
 
 def _longest_window(flags: Array) -> tuple[int, int] | None:
@@ -231,8 +184,6 @@ def metrics(trace: Trace, dt_s: float = 0.01) -> dict:
 
 def write_outputs(trace: Trace, result: dict, out_dir: Path, title: str) -> list[Path]:
     """DIR/metrics.json, DIR/trace.csv (one row per tick, TRACE_COLUMNS) and the figures."""
-    from controlcore.figures import write_figures
-
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     np.savetxt(

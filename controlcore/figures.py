@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from controlcore.evader import EvaderParams
-from controlcore.experiment import Trace
+from controlcore.trace import Trace
 
 # the paper's thresholds (sec. VII.B), drawn on the index plots
 OMEGA_LIM_DEG = EvaderParams.omega_lim_deg

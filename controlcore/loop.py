@@ -35,7 +35,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from controlcore.controller import Controller, Measurement, TickOutput
+from controlcore.controller import Measurement, TickOutput
 from controlcore.interfaces import Robot
 from controlcore.safety import SafetyLimits, Watchdog
 
@@ -45,6 +45,7 @@ __all__ = [
     "ApproachPlanner",
     "EvaderChange",
     "Loop",
+    "LoopController",
     "RealTimeClock",
     "Record",
     "Reply",
@@ -229,6 +230,24 @@ class Clock(Protocol):
     def end(self) -> bool: ...
 
 
+class LoopController(Protocol):
+    """What the loop needs of a controller: controlcore.controller.Controller, or tracking.ProfileTracker."""
+
+    rows: int
+    q_demo: Array
+
+    @property
+    def finished(self) -> bool: ...
+    @property
+    def progress(self) -> float: ...
+    @property
+    def y_ref(self) -> Array: ...
+    @property
+    def tau_max_n(self) -> float: ...
+    def start(self, q_meas: Array) -> None: ...
+    def update(self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False) -> TickOutput: ...
+
+
 class ApproachPlanner(Protocol):
     def __call__(self, q_from: Array, q_to: Array, dt_s: float) -> Iterator[Array]:
         """Per tick, the actuator lengths to servo to, from ``q_from`` to ``q_to``; checked and speed-limited."""
@@ -269,7 +288,7 @@ class Loop:
         self.state = RunState.IDLE
         self.session: str | None = None
         self.fault: str | None = None
-        self.controller: Controller | None = None
+        self.controller: LoopController | None = None
         self._watchdog = Watchdog(limits or SafetyLimits(), math.inf)
         self._commands: queue.SimpleQueue[_Command] = queue.SimpleQueue()
         self._wake = threading.Event()
@@ -429,7 +448,7 @@ class Loop:
             self._listen(SessionClosed(self.session, self._closing_session))
             self._closing_session = None
 
-    def _control(self, ctrl: Controller, state: RunState, m: Measurement) -> TickOutput | None:
+    def _control(self, ctrl: LoopController, state: RunState, m: Measurement) -> TickOutput | None:
         """Running, paused or stopping: the controller's tick, the command, and the state it leads to."""
         robot, dt = self.robot, self.dt_s
         at_end = ctrl.finished  # the tick that serves the profile's last row runs, then the exercise ends
@@ -517,7 +536,7 @@ class Loop:
             except Exception as exc:  # the drives refuse: say why, stay loaded
                 self.robot.brake()
                 return Reply(False, st, f"the actuators cannot be enabled: {exc}")
-            self._watchdog.tau_max_n = self.controller.config.pdg.tau_max_n
+            self._watchdog.tau_max_n = self.controller.tau_max_n
             self._watchdog.reset(y, now)
             self._last_tau, self._last_omega = None, math.inf
             self._safe_stop = None

@@ -72,22 +72,31 @@ class Watchdog:
             return f"stale pose: no motion-capture sample for {1e3 * (now_s - pose.t_s):.0f} ms"
         if now_s - wrench.t_s > lim.stale_s:
             return f"stale wrench: no force/torque sample for {1e3 * (now_s - wrench.t_s):.0f} ms"
+        # the fast path unrolled over the 4 (6) channels; the message is built only on a failure
         y = pose.y.tolist()
-        if not pose.valid or not all(map(isfinite, y)):
+        y0, y1, y2, y3 = y
+        if not (pose.valid and isfinite(y0) and isfinite(y1) and isfinite(y2) and isfinite(y3)):
             return "invalid pose: the motion capture lost the platform"
         ql = q.tolist()
-        if not all(map(isfinite, ql)):
+        q0, q1, q2, q3 = ql
+        if not (isfinite(q0) and isfinite(q1) and isfinite(q2) and isfinite(q3)):
             return "invalid encoder reading (not a number)"
         w = wrench.wrench.tolist()
-        if not all(map(isfinite, w)):
-            return "invalid force/torque reading (not a number)"
-        for i, (v, r) in enumerate(zip(w, self._range, strict=True)):
-            if abs(v) > r:
-                axis = ("Fx", "Fy", "Fz", "Mx", "My", "Mz")[i]
-                return f"force/torque reading {axis} = {v:.1f} beyond the sensor's range"
-        for i, (v, lo, hi) in enumerate(zip(ql, self._q_lo, self._q_hi, strict=True)):
-            if v < lo or v > hi:
-                return f"actuator {i + 1} beyond its range: q = {v:.4f} m"
+        w0, w1, w2, w3, w4, w5 = w
+        r0, r1, r2, r3, r4, r5 = self._range
+        if not (
+            abs(w0) <= r0 and abs(w1) <= r1 and abs(w2) <= r2 and abs(w3) <= r3 and abs(w4) <= r4 and abs(w5) <= r5
+        ):
+            if not all(map(isfinite, w)):  # NaN fails every comparison
+                return "invalid force/torque reading (not a number)"
+            i = next(i for i in range(6) if abs(w[i]) > self._range[i])
+            return (
+                f"force/torque reading {('Fx', 'Fy', 'Fz', 'Mx', 'My', 'Mz')[i]} = {w[i]:.1f} beyond the sensor's range"
+            )
+        (l0, l1, l2, l3), (h0, h1, h2, h3) = self._q_lo, self._q_hi
+        if not (l0 <= q0 <= h0 and l1 <= q1 <= h1 and l2 <= q2 <= h2 and l3 <= q3 <= h3):
+            i = next(i for i in range(4) if not self._q_lo[i] <= ql[i] <= self._q_hi[i])
+            return f"actuator {i + 1} beyond its range: q = {ql[i]:.4f} m"
         try:
             if self._fk is None:
                 self._fk = FKTracker(y, self.geom)
@@ -101,7 +110,7 @@ class Watchdog:
         else:
             self._low_since = None
         t = None if tau is None else tau.tolist()
-        if t is not None and max(map(abs, t)) >= self.tau_max_n:
+        if t is not None and max(abs(t[0]), abs(t[1]), abs(t[2]), abs(t[3])) >= self.tau_max_n:
             self._sat_since = now_s if self._sat_since is None else self._sat_since
             if now_s - self._sat_since >= lim.saturation_s - 1e-9:
                 i = max(range(4), key=lambda k: abs(t[k]))

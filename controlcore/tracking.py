@@ -1,24 +1,29 @@
-"""Joint-space tracking of an exercise table under PD+G, with the singularity indices on every tick.
+"""Joint-space tracking of an exercise table under PD+G alone, with the singularity indices on every tick.
 
-The robot is injected (any object with the ``Actuators`` and ``PoseSource`` interfaces); ``advance``
-moves the world on by one period: the simulator's integrator, or a no-op on real hardware where time
-passes by itself.  Indices are evaluated on the *measured* pose, as the paper does (sec. V.A).
+``ProfileTracker`` is the controller (no DMP, no couplings: the table's lengths row by row); ``track`` runs
+it through the control loop (controlcore.loop) on the simulated clock, with the core's watchdogs.  The robot
+is injected (any object with the ``Robot`` interfaces); ``advance`` moves the world on by one period.
+Indices are evaluated on the *measured* pose, as the paper does (sec. V.A).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
+from controlcore.controller import Measurement, TickOutput
 from controlcore.interfaces import Robot
-from controlcore.kinematics import PoseIndices, check_pose, evaluate_pose, inverse_kinematics, limit_violations
-from controlcore.kinematics import within_limits as kinematics_within_limits
+from controlcore.kinematics import PoseIndices, evaluate_pose
+from controlcore.loop import Loop, Record, SimClock
+from controlcore.loop import TickRecord as LoopRecord
 from controlcore.pdg import PDGController
+from controlcore.profiles import reference_lengths
+from controlcore.safety import SafetyLimits
 
-__all__ = ["TickRecord", "reference_lengths", "track", "validate_profile"]
+__all__ = ["ProfileTracker", "TickRecord", "track"]
 
 Array = NDArray[np.float64]
 
@@ -34,45 +39,75 @@ class TickRecord:
     indices: PoseIndices
 
 
-def validate_profile(profile: Array, within_limits: bool = False) -> None:
-    """Raise ValueError naming the first row (1-based) that is not an assemblable pose, or (with
-    ``within_limits``) that leaves the actuator ranges or joint limits."""
-    if profile.ndim != 2 or profile.shape[1] != 4 or len(profile) == 0:
-        raise ValueError(f"a position profile has shape (N, 4) with N >= 1, got {profile.shape}")
-    for row, y in enumerate(profile):
-        try:
-            check_pose(y)
-        except ValueError as exc:
-            raise ValueError(f"row {row + 1}: {exc}") from None
-    if within_limits:
-        ok = kinematics_within_limits(profile)
-        if not ok.all():
-            row = int(np.flatnonzero(~ok)[0])
-            raise ValueError(f"row {row + 1}: {limit_violations(profile[row])[0]}")
+class ProfileTracker:
+    """PD+G on IK(y_ref) of the table, one row per period (``rate`` < 1 slows the rows, hold keeps the row)."""
 
+    def __init__(self, profile: Array, pdg: PDGController, dt_s: float) -> None:
+        self.y_demo = np.asarray(profile, dtype=float)
+        self.q_demo, self._qd = reference_lengths(self.y_demo, dt_s)
+        self.rows = len(self.q_demo)
+        self.pdg = pdg
+        self.dt_s = dt_s
+        self._at = 0.0
 
-def reference_lengths(profile: Array, dt_s: float) -> tuple[Array, Array]:
-    """q_ref = IK(y_ref) per row [m] and its central-difference rate [m/s]."""
-    validate_profile(profile)
-    q = inverse_kinematics(profile)
-    qd = np.gradient(q, dt_s, axis=0) if len(q) > 1 else np.zeros_like(q)
-    return q, qd
+    @property
+    def row(self) -> int:
+        return min(int(self._at), self.rows - 1)
+
+    @property
+    def finished(self) -> bool:
+        return self._at >= self.rows - 1
+
+    @property
+    def progress(self) -> float:
+        return min(1.0, self._at / max(1, self.rows - 1))
+
+    @property
+    def y_ref(self) -> Array:
+        return self.y_demo[self.row]
+
+    @property
+    def tau_max_n(self) -> float:
+        return self.pdg.gains.tau_max_n
+
+    def start(self, q_meas: Array) -> None:
+        self.pdg.reset(q_meas)
+        self._at = 0.0
+
+    def update(self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False) -> TickOutput:
+        k = self.row
+        zero = np.zeros(4)
+        qd_ref = zero if hold else self._qd[k] * rate
+        ind = evaluate_pose(m.y)
+        tau = self.pdg.command(self.q_demo[k], qd_ref, m.q, m.y, ind.jd)
+        if not hold:
+            self._at += rate
+        return TickOutput(tau, self.q_demo[k], qd_ref, ind, zero, zero, zero, zero, False, False, 1.0, self.progress)
 
 
 def track(
     robot: Robot,
+    now: Callable[[], float],
     advance: Callable[[float], None],
     profile: Array,
     pdg: PDGController,
     dt_s: float = 0.01,
-) -> Iterator[TickRecord]:
-    """Run the table row by row, one row per period; yields what each tick measured and commanded."""
-    q_ref, qd_ref = reference_lengths(profile, dt_s)
-    robot.enable()
-    pdg.reset(robot.read_positions())
-    for k in range(len(profile)):
-        q = robot.read_positions()
-        y = robot.read_pose().y
-        tau = robot.command_force(pdg.command(q_ref[k], qd_ref[k], q, y))
-        yield TickRecord(k, k * dt_s, q_ref[k], q, y, tau, evaluate_pose(y))
-        advance(dt_s)
+    limits: SafetyLimits | None = None,
+) -> list[TickRecord]:
+    """Run the table row by row, one row per period, until its end or a watchdog's fault; what each tick
+    measured and commanded."""
+    tracker = ProfileTracker(profile, pdg, dt_s)
+    records: list[TickRecord] = []
+
+    def listen(rec: Record) -> None:
+        if type(rec) is LoopRecord and rec.out is not None:
+            k, out = len(records), rec.out
+            records.append(TickRecord(k, k * dt_s, out.q_ref, rec.q, rec.y, out.tau, out.indices))
+
+    loop = Loop(robot, dt_s, SimClock(dt_s), now=now, advance=advance, limits=limits, listener=listen)
+    for verb, arg in (("load", (tracker, "tracking")), ("start", None)):
+        reply = loop.apply(verb, arg)
+        if not reply.ok:
+            raise ValueError(f"the loop refused {verb}: {reply.reason}")
+    loop.run_session()
+    return records
