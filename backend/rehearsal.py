@@ -1,14 +1,19 @@
 """Rehearsals: a profile run on the simulated robot with a simulated patient before a real session.
 
-The same combined controller as the core, faster than real time on a worker thread (one at a time:
-the simulation is CPU-bound; at most MAX_QUEUED wait). Jobs live in memory: a rehearsal is a preview,
-not a record, and the newest KEEP are kept.
+Each rehearsal runs in a process of its own (``python -m drivers.sim.rehearse``: the core's control loop on
+the simulated clock, with the core's watchdogs), never in the API process: the API imports no driver and
+spends no CPU or GIL on a simulation while a real session may need an e-stop.  The process is started on
+submit (it checks the job and answers at once, so a bad patient text is a 422), then waits for its turn:
+one runs at a time (the simulation is CPU-bound), at most MAX_QUEUED wait.  Jobs live in memory: a
+rehearsal is a preview, not a record, and the newest KEEP are kept.
 """
 
 from __future__ import annotations
 
 import itertools
-import math
+import json
+import subprocess
+import sys
 import threading
 from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
@@ -17,14 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from controlcore.controller import Controller, ControllerConfig
-from controlcore.experiment import metrics, run
-from drivers.sim.driver import SimRobot
-from drivers.sim.patient import PatientSpec
-
 MAX_QUEUED = 4
 KEEP = 50
-SERIES_POINTS = 1500
+WORKER = "drivers.sim.rehearse"  # run by module name in its own process: never imported here
+ACCEPT_TIMEOUT_S = 30.0
 
 
 class Busy(Exception):
@@ -43,6 +44,7 @@ class Rehearsal:
     error: str | None = None
     result: dict[str, Any] | None = None
     series: dict[str, list] | None = None
+    place: int | None = None  # 1-based place in the queue while queued
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
     def public(self) -> dict[str, Any]:
@@ -58,28 +60,23 @@ class Rehearsal:
                 "error": self.error,
                 "result": self.result,
                 "series": self.series,
+                "place": self.place,
             }
 
 
-def _clean(v: Any) -> Any:
-    """JSON-safe: numpy scalars to Python, non-finite floats to None."""
-    if isinstance(v, dict):
-        return {k: _clean(x) for k, x in v.items()}
-    if isinstance(v, list | tuple):
-        return [_clean(x) for x in v]
-    if isinstance(v, np.generic):
-        v = v.item()
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
+def _table(a: np.ndarray | None) -> list | None:
+    return None if a is None else np.asarray(a, dtype=float).tolist()
 
 
 class Rehearsals:
     def __init__(self) -> None:
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="genu-rehearsal")
         self._jobs: OrderedDict[int, Rehearsal] = OrderedDict()
+        self._queue: list[Rehearsal] = []
+        self._procs: dict[int, subprocess.Popen] = {}
         self._ids = itertools.count(1)
         self._lock = threading.Lock()
+        self._closed = False
 
     def submit(
         self,
@@ -91,17 +88,49 @@ class Rehearsals:
         evader: bool,
         seed: int,
     ) -> Rehearsal:
-        """Queue a run; ``patient`` is a PatientSpec.parse text (ValueError if it does not parse)."""
-        spec = PatientSpec.parse(patient)
+        """Queue a run; ValueError (naming the field) if the worker refuses the job, e.g. a patient text
+        that does not parse."""
         with self._lock:
-            waiting = sum(1 for j in self._jobs.values() if j.status in ("queued", "running"))
+            waiting = len(self._queue) + sum(1 for j in self._jobs.values() if j.status == "running")
             if waiting > MAX_QUEUED:
                 raise Busy(f"{waiting} rehearsals are already waiting: try again when one has finished")
+        job_spec = {
+            "position": _table(position),
+            "force": _table(force),
+            "dt_s": dt_s,
+            "patient": patient,
+            "evader": evader,
+            "seed": seed,
+        }
+        proc = subprocess.Popen(
+            [sys.executable, "-m", WORKER],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,  # its stderr is the API's: a worker's crash lands in the API's log
+        )
+        try:
+            assert proc.stdin is not None and proc.stdout is not None
+            proc.stdin.write(json.dumps(job_spec) + "\n")
+            proc.stdin.flush()
+            answer = _line(proc)
+        except BaseException:
+            proc.kill()
+            proc.wait()
+            raise
+        if answer is None or "accepted" not in answer:
+            proc.wait(timeout=ACCEPT_TIMEOUT_S)
+            if answer is not None and "refused" in answer:
+                raise ValueError(answer["refused"])
+            raise RuntimeError(f"the rehearsal worker did not start (exit code {proc.returncode})")
+        with self._lock:
             job = Rehearsal(next(self._ids), profile_id, patient, evader, seed)
             self._jobs[job.id] = job
+            self._procs[job.id] = proc
+            self._queue.append(job)
+            self._renumber()
             while len(self._jobs) > KEEP:
                 self._jobs.popitem(last=False)
-        self._pool.submit(self._run, job, spec, position, force, dt_s)
+        self._pool.submit(self._run, job, proc)
         return job
 
     def get(self, job_id: int) -> Rehearsal | None:
@@ -109,35 +138,64 @@ class Rehearsals:
             return self._jobs.get(job_id)
 
     def close(self) -> None:
+        """Drop the queue and end every worker process (a rehearsal is only a preview)."""
+        with self._lock:
+            self._closed = True
+            procs = list(self._procs.values())
+        for proc in procs:
+            proc.kill()
         self._pool.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.wait()
 
-    @staticmethod
-    def _run(job: Rehearsal, spec: PatientSpec, position: np.ndarray, force: np.ndarray | None, dt_s: float) -> None:
+    def _renumber(self) -> None:
+        for place, queued in enumerate(self._queue, start=1):
+            with queued._lock:
+                queued.place = place
+
+    def _run(self, job: Rehearsal, proc: subprocess.Popen) -> None:
+        with self._lock:
+            self._queue.remove(job)
+            self._renumber()
+            closed = self._closed
         with job._lock:
-            job.status = "running"
+            job.status, job.place = "running", None
+        outcome: dict[str, Any] | None = None
         try:
-            config = ControllerConfig.build(dt_s=dt_s, evader_enabled=job.evader, sing_pin_enabled=job.evader)
-            controller = Controller(position, force, config)
-            robot = SimRobot(position[0], spec, seed=job.seed)
+            if not closed:
+                assert proc.stdin is not None
+                proc.stdin.write("go\n")
+                proc.stdin.flush()
+                while (msg := _line(proc)) is not None:
+                    if "progress" in msg:
+                        job.progress = float(msg["progress"])
+                    else:
+                        outcome = msg
+                        break
+        except OSError:  # the process is gone (killed on close): the outcome below says so
+            pass
+        finally:
+            proc.kill()
+            proc.wait()
+            with self._lock:
+                self._procs.pop(job.id, None)
+        with job._lock:
+            if outcome is not None and "result" in outcome:
+                job.result, job.series, job.progress, job.status = outcome["result"], outcome["series"], 1.0, "done"
+            elif outcome is not None and "error" in outcome:
+                job.status, job.error = "failed", str(outcome["error"])
+            else:
+                job.status = "failed"
+                job.error = f"the rehearsal process ended without a result (exit code {proc.returncode})"
 
-            def on_tick(k: int, n: int) -> None:
-                if k % 50 == 0:
-                    job.progress = k / n
 
-            trace = run(robot, robot.advance, controller, position, on_tick=on_tick)
-            result = _clean(metrics(trace, dt_s))
-            step = max(1, math.ceil(len(trace.data) / SERIES_POINTS))
-            rows = slice(None, None, step)
-            series = _clean(
-                {
-                    "t_s": trace.column("t_s")[rows].tolist(),
-                    "omega_min_deg": trace.column("omega_min_deg")[rows].tolist(),
-                    "det_jd": trace.column("det_jd")[rows].tolist(),
-                    "evader_active": trace.column("evader_active")[rows].tolist(),
-                }
-            )
-            with job._lock:
-                job.result, job.series, job.progress, job.status = result, series, 1.0, "done"
-        except Exception as exc:  # a profile the controller refuses, a diverging fit: the therapist reads why
-            with job._lock:
-                job.status, job.error = "failed", str(exc)
+def _line(proc: subprocess.Popen) -> dict[str, Any] | None:
+    assert proc.stdout is not None
+    text = proc.stdout.readline()
+    if not text:
+        return None
+    try:
+        msg = json.loads(text)
+    except ValueError:
+        return None
+    return msg if isinstance(msg, dict) else None

@@ -29,3 +29,4 @@ class RehearsalPublic(BaseModel):
     error: str | None
     result: dict[str, Any] | None = Field(description="the run's metrics (controlcore.experiment.metrics)")
     series: dict[str, list] | None = Field(description="t_s, omega_min_deg, det_jd, evader_active, decimated")
+    place: int | None = Field(default=None, description="1-based place in the queue while queued, else null")
