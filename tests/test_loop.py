@@ -1,0 +1,178 @@
+"""The one control loop (controlcore.loop): the same watchdogs in the core and in a rehearsal, the deadline
+accounting of the real-time clock, the approach state, and the controller's fault status on the hot path."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from controlcore import loop as loop_module
+from controlcore.controller import Controller, ControllerConfig, Measurement
+from controlcore.loop import Loop, RealTimeClock, RunState, SimClock, TickRecord, Transition
+from controlcore.service import CoreService, ServiceConfig, zenoh_config
+from controlcore.tables import lab_table
+from drivers.sim.driver import SimRobot
+from drivers.sim.patient import PatientSpec
+from drivers.sim.rehearse import Job, rehearse
+from tests.test_service import free_port
+
+T1 = lab_table("T1")
+FREEZE_AFTER_S = 1.0
+
+
+class FreezingMocap(SimRobot):
+    """The simulated robot whose motion capture stops delivering 1 s into a session, at the first 50 ms
+    boundary of simulated time after that (the 120 Hz and 100 Hz grids meet every 50 ms: the fault then
+    meets the same sample phase in any run)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.enabled_at: float | None = None
+        self.frozen_at: float | None = None
+
+    def enable(self) -> None:
+        super().enable()
+        if self.enabled_at is None:
+            self.enabled_at = self.time_s
+
+    def advance(self, dt_s: float) -> None:
+        super().advance(dt_s)
+        t = self.time_s
+        if self.frozen_at is None and self.enabled_at is not None and t >= self.enabled_at + FREEZE_AFTER_S:
+            if round(t * 1000) % 50 == 0:
+                self.faults.pose_frozen = True
+                self.frozen_at = t
+
+
+def test_a_stale_pose_faults_a_rehearsal_exactly_as_it_faults_the_core(tmp_path):
+    profile = T1[:600]
+    # the rehearsal: the worker's own function, on the robot above
+    rehearsal_robot = FreezingMocap(profile[0], PatientSpec.relaxed_leg(), seed=1)
+    seen: list = []
+    job = Job.from_json({"position": profile.tolist(), "patient": "leg", "evader": True, "seed": 1})
+    out = rehearse(job, on_record=seen.append, robot=rehearsal_robot)
+    r_fault = next(r for r in seen if isinstance(r, Transition) and r.to == RunState.FAULTED)
+    r_ticks = [r for r in seen if isinstance(r, TickRecord) and r.out is not None]
+
+    # the core: the same robot behind Zenoh, commanded as the backend does
+    port = free_port()
+    core_robot = FreezingMocap(profile[0], PatientSpec.relaxed_leg(), seed=1)
+    service = CoreService(
+        core_robot,
+        ServiceConfig(robot="stalebot", log_dir=tmp_path / "logs"),
+        zenoh_config(listen=[f"tcp/127.0.0.1:{port}"]),
+        advance=core_robot.advance,
+        clock=lambda: core_robot.time_s,
+    )
+    service.start()
+    z = zenoh.open(zenoh_config(connect=[f"tcp/127.0.0.1:{port}"]))
+    events: list[dict] = []
+    got_fault = threading.Event()
+
+    def on_event(sample: zenoh.Sample) -> None:
+        ev = json.loads(sample.payload.to_bytes())
+        events.append(ev)
+        if ev["kind"] == "fault":
+            got_fault.set()
+
+    try:
+        z.declare_subscriber("genu/stalebot/events", on_event)
+
+        def cmd(verb: str, payload: dict | None = None) -> dict:
+            body = None if payload is None else json.dumps(payload)
+            replies = list(z.get(f"genu/stalebot/cmd/{verb}", payload=body, timeout=5.0))
+            return json.loads(replies[0].ok.payload.to_bytes())
+
+        assert cmd("load", {"session": "s-stale", "profile": profile.tolist()})["ok"]
+        assert cmd("start")["ok"]
+        assert got_fault.wait(20.0), events
+        c_fault = next(e for e in events if e["kind"] == "fault")
+        assert service.state == RunState.FAULTED and core_robot._plant.braked
+    finally:
+        z.close()
+        service.close()
+
+    # the same watchdog, the same sentence, the same reaction on the simulated clock
+    assert r_fault.text.startswith("stale pose: no motion-capture sample for")
+    assert c_fault["text"] == r_fault.text == r_fault.cause == c_fault["cause"]
+    assert c_fault["t_s"] - core_robot.frozen_at == pytest.approx(r_fault.t_s - rehearsal_robot.frozen_at, abs=1e-9)
+    assert 0.05 < r_fault.t_s - rehearsal_robot.frozen_at <= 0.05 + 0.01 + 1e-9  # stale at 50 ms, the next tick
+    # and the rehearsal reports it as the run's end, braked, before the profile's end
+    assert out["result"]["diverged"] is True and out["result"]["diverged_reason"] == r_fault.text
+    assert rehearsal_robot._plant.braked and len(r_ticks) < len(profile)
+    assert FREEZE_AFTER_S <= len(r_ticks) * 0.01 <= FREEZE_AFTER_S + 0.2
+
+
+def test_a_stall_counts_each_missed_deadline_once_and_re_anchors(monkeypatch):
+    now = [0]
+    monkeypatch.setattr(loop_module.time, "monotonic_ns", lambda: now[0])
+    ms = 1_000_000
+    clock = RealTimeClock(0.01)
+    clock.start()  # first deadline at 10 ms
+    now[0] = 35 * ms  # the thread was held 25 ms past it: the 10 and 20 ms deadlines are gone
+    _, jitter, missed = clock.begin()
+    assert (missed, jitter) == (2, pytest.approx(5.0))
+    now[0] = 36 * ms
+    assert clock.end() is False  # the tick ends before the next deadline (40 ms): no catch-up burst
+    now[0] = 40 * ms
+    _, jitter, missed = clock.begin()
+    assert (missed, jitter) == (0, 0.0)
+    now[0] = 52 * ms
+    assert clock.end() is True  # this one overran its period
+    _, jitter, missed = clock.begin()
+    assert (missed, jitter) == (0, pytest.approx(2.0))  # late against the 50 ms deadline, none missed
+
+
+def _linear_approach(steps: int):
+    def plan(q_from: np.ndarray, q_to: np.ndarray, dt_s: float):
+        for k in range(1, steps + 1):
+            yield q_from + (q_to - q_from) * k / steps
+        for _ in range(steps):  # then hold the target while the drives settle
+            yield q_to
+
+    return plan
+
+
+def test_with_a_planner_start_approaches_the_first_pose_then_runs():
+    profile = T1[700:1100]  # starts 7 s into T1: 39 mm on one actuator from the rest pose at T1[0]
+    robot = SimRobot(T1[0], PatientSpec(), seed=0)
+    states: list[RunState] = []
+    listen = lambda r: states.append(r.to) if isinstance(r, Transition) else None  # noqa: E731
+    loop = Loop(
+        robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, advance=robot.advance, listener=listen,
+        approach=_linear_approach(100),
+    )  # fmt: skip
+    ctrl = Controller(profile)
+    assert loop.apply("load", (ctrl, "s-approach")).ok
+    assert loop.apply("start").state == RunState.APPROACHING
+    gap0 = float(np.abs(robot.read_positions() - ctrl.q_demo[0]).max())
+    loop.run_session(max_ticks=201)  # 200 targets, then the tick that finds the path done
+    assert states[:3] == [RunState.LOADED, RunState.APPROACHING, RunState.RUNNING]
+    gap = float(np.abs(robot.read_positions() - ctrl.q_demo[0]).max())
+    assert gap0 > 0.005 and gap < 0.1 * gap0
+    loop.run_session()
+    assert loop.state == RunState.FINISHED and loop.fault is None
+
+
+def test_a_controller_fault_is_a_status_and_the_loop_faults_on_it():
+    ctrl = Controller(T1[:100], None, ControllerConfig())
+    robot = SimRobot(T1[0], PatientSpec(), seed=0)
+    ctrl.start(robot.read_positions())
+    m = Measurement(robot.read_positions(), robot.read_pose().y, robot.read_wrench().wrench)
+    out = ctrl.update(m, 0.02)
+    assert out.status is not None and "period" in out.status and not out.tau.any()
+    assert ctrl.update(m, 0.01).status is None
+    out = ctrl.update(Measurement(m.q, m.y, np.full(6, np.nan)), 0.01)  # what a watchdog would have caught
+    assert out.status is not None and "not finite" in out.status and not out.tau.any()
+    # in the loop: the period the loop runs at is not the controller's: faulted at once, braked, said why
+    loop = Loop(robot, 0.02, SimClock(0.02), now=lambda: robot.time_s, advance=robot.advance)
+    assert loop.apply("load", (Controller(T1[:100]), "s-dt")).ok and loop.apply("start").ok
+    t0 = time.perf_counter()
+    loop.run_session()
+    assert time.perf_counter() - t0 < 5.0
+    assert loop.state == RunState.FAULTED and "dt_s" in loop.fault and robot._plant.braked
