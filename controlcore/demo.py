@@ -74,7 +74,7 @@ def run_demo(
             out.flush()
         seen["k"] = k + 1
 
-    loop = Loop(robot, dt, SimClock(dt, speed), now=now, advance=advance, listener=listen)
+    loop = Loop(robot, dt, SimClock(dt, speed), now=now, advance=advance, listener=listen, end_ticks=1)
     robot.tare()
     start = time.perf_counter()
     for verb, arg in (("load", (controller, "demo")), ("start", None)):

@@ -80,7 +80,7 @@ def run(
         if on_record is not None:
             on_record(rec)
 
-    loop = Loop(robot, dt, SimClock(dt), now=now, advance=advance, limits=limits, listener=listen)
+    loop = Loop(robot, dt, SimClock(dt), now=now, advance=advance, limits=limits, listener=listen, end_ticks=1)
     robot.tare()
     start = time.perf_counter()
     for verb, arg in (("load", (controller, session)), ("start", None)):

@@ -277,6 +277,7 @@ class Loop:
         limits: SafetyLimits | None = None,
         listener: Callable[[Record], None] | None = None,
         approach: ApproachPlanner | None = None,
+        end_ticks: int = 0,
     ) -> None:
         self.robot = robot
         self.dt_s = period_s
@@ -285,6 +286,10 @@ class Loop:
         self._advance = advance
         self._listen = listener or (lambda _record: None)
         self._approach = approach
+        # ticks of control after the phase has reached the profile's last row, before finishing: the
+        # simulated runs take one, so their trace has a sample per row (t = 0 .. (rows - 1) dt)
+        self.end_ticks = end_ticks
+        self._past_end = 0
         self.state = RunState.IDLE
         self.session: str | None = None
         self.fault: str | None = None
@@ -451,7 +456,6 @@ class Loop:
     def _control(self, ctrl: LoopController, state: RunState, m: Measurement) -> TickOutput | None:
         """Running, paused or stopping: the controller's tick, the command, and the state it leads to."""
         robot, dt = self.robot, self.dt_s
-        at_end = ctrl.finished  # the tick that serves the profile's last row runs, then the exercise ends
         if state == RunState.PAUSED:
             out = ctrl.update(m, dt, hold=True)
         elif state == RunState.STOPPING:
@@ -480,9 +484,11 @@ class Loop:
                 # a patient still pushing keeps the admittance moving the reference: brake anyway
                 robot.brake()
                 self._transition(RunState.STOPPED, "stopped: braked while the reference still moved")
-        elif state == RunState.RUNNING and at_end:
-            robot.brake()
-            self._transition(RunState.FINISHED, "exercise completed")
+        elif state == RunState.RUNNING and ctrl.finished:
+            if self._past_end >= self.end_ticks:
+                robot.brake()
+                self._transition(RunState.FINISHED, "exercise completed")
+            self._past_end += 1
         return out
 
     def _approach_tick(self, q: Array, y: Array) -> str | None:
@@ -571,6 +577,7 @@ class Loop:
     def _begin_running(self, q: Array, y: Array, text: str) -> None:
         assert self.controller is not None
         self.controller.start(q)
+        self._past_end = 0
         self._stop_rate = 1.0
         self._evader_was = False
         self._transition(RunState.RUNNING, text)

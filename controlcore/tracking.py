@@ -104,7 +104,7 @@ def track(
             k, out = len(records), rec.out
             records.append(TickRecord(k, k * dt_s, out.q_ref, rec.q, rec.y, out.tau, out.indices))
 
-    loop = Loop(robot, dt_s, SimClock(dt_s), now=now, advance=advance, limits=limits, listener=listen)
+    loop = Loop(robot, dt_s, SimClock(dt_s), now=now, advance=advance, limits=limits, listener=listen, end_ticks=1)
     for verb, arg in (("load", (tracker, "tracking")), ("start", None)):
         reply = loop.apply(verb, arg)
         if not reply.ok:
