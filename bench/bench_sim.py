@@ -2,8 +2,9 @@
 
 Run: .venv/bin/python bench/bench_sim.py
 Prints the plant step, one 10 ms advance (5 plant steps of 2 ms), the PD+G command, and the T1 run through
-the control loop (controlcore.tracking) as a multiple of real time.  Without the evader the loop's
-watchdog stops T1 in the limbs 3-4 singularity (Omega_min below 0.5 deg, about 17 s in), as the core would.
+the control loop (controlcore.tracking, with the core's watchdogs) as a multiple of real time.  Without the
+evader T1 crosses the limbs 3-4 singularity, where the core's Omega_min watchdog (0.5 deg) would stop it
+17 s in: for the whole table this run lowers that limit to 0.001 deg (T1 under PD+G stays above 0.1 deg).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import numpy as np
 from _record import record
 
 from controlcore.pdg import PDGController
+from controlcore.safety import SafetyLimits
 from controlcore.tables import lab_table
 from controlcore.tracking import track
 from drivers.sim.driver import SimRobot
@@ -51,7 +53,8 @@ def main() -> None:
 
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
     t0 = time.perf_counter()
-    n = len(track(robot, lambda: robot.time_s, robot.advance, profile, PDGController()))
+    limits = SafetyLimits(omega_unrecoverable_deg=0.001)
+    n = len(track(robot, lambda: robot.time_s, robot.advance, profile, PDGController(), limits=limits))
     wall = time.perf_counter() - t0
     sim_s = n * 0.01
     print(f"T1 under PD+G: {n} ticks ({sim_s:.2f} s simulated) in {wall:.2f} s wall = {sim_s / wall:.1f}x real time")

@@ -43,6 +43,7 @@ __all__ = [
     "LOADABLE",
     "MOVING",
     "ApproachPlanner",
+    "Clock",
     "EvaderChange",
     "Loop",
     "LoopController",
@@ -390,8 +391,9 @@ class Loop:
         """Stop the exercise along the DMP at the next tick (e.g. its record cannot be written any more)."""
         self._safe_stop = reason
 
-    def clear_safe_stop(self) -> None:
-        self._safe_stop = None
+    def wake(self) -> None:
+        """Interrupt the clock's wait (the caller has set ``closing``: the loop ends at once)."""
+        self._wake.set()
 
     # ------------------------------------------------------------ the tick
     def tick(self) -> None:

@@ -181,7 +181,7 @@ class CoreService:
     def close(self) -> None:
         """Brake, stop the threads, close the session log and the Zenoh session."""
         self._closing.set()
-        self.loop._wake.set()
+        self.loop.wake()
         for t in reversed(self._threads):
             t.join(timeout=2.0)
         if self._session_z is not None:
