@@ -25,7 +25,6 @@ import numpy as np
 MAX_QUEUED = 4
 KEEP = 50
 WORKER = "drivers.sim.rehearse"  # run by module name in its own process: never imported here
-ACCEPT_TIMEOUT_S = 30.0
 
 
 class Busy(Exception):
@@ -114,11 +113,10 @@ class Rehearsals:
             proc.stdin.flush()
             answer = _line(proc)
         except BaseException:
-            proc.kill()
-            proc.wait()
+            _end(proc)
             raise
         if answer is None or "accepted" not in answer:
-            proc.wait(timeout=ACCEPT_TIMEOUT_S)
+            _end(proc)
             if answer is not None and "refused" in answer:
                 raise ValueError(answer["refused"])
             raise RuntimeError(f"the rehearsal worker did not start (exit code {proc.returncode})")
@@ -141,12 +139,13 @@ class Rehearsals:
         """Drop the queue and end every worker process (a rehearsal is only a preview)."""
         with self._lock:
             self._closed = True
-            procs = list(self._procs.values())
-        for proc in procs:
-            proc.kill()
+            queued = [self._procs[j.id] for j in self._queue if j.id in self._procs]
+            running = [p for p in self._procs.values() if p not in queued]
+        for proc in running:
+            proc.kill()  # its thread sees the end of its output and reaps it
         self._pool.shutdown(wait=False, cancel_futures=True)
-        for proc in procs:
-            proc.wait()
+        for proc in queued:
+            _end(proc)
 
     def _renumber(self) -> None:
         for place, queued in enumerate(self._queue, start=1):
@@ -172,11 +171,10 @@ class Rehearsals:
                     else:
                         outcome = msg
                         break
-        except OSError:  # the process is gone (killed on close): the outcome below says so
+        except (OSError, ValueError):  # the process is gone (killed on close): the outcome below says so
             pass
         finally:
-            proc.kill()
-            proc.wait()
+            _end(proc)
             with self._lock:
                 self._procs.pop(job.id, None)
         with job._lock:
@@ -187,6 +185,18 @@ class Rehearsals:
             else:
                 job.status = "failed"
                 job.error = f"the rehearsal process ended without a result (exit code {proc.returncode})"
+
+
+def _end(proc: subprocess.Popen) -> None:
+    """Kill the worker (a no-op once it has exited), reap it and close its pipes."""
+    proc.kill()
+    proc.wait()
+    for pipe in (proc.stdin, proc.stdout):
+        if pipe is not None:
+            try:
+                pipe.close()
+            except OSError:  # a write still buffered to a process that is gone
+                pass
 
 
 def _line(proc: subprocess.Popen) -> dict[str, Any] | None:

@@ -11,6 +11,8 @@ One ``tick`` is the whole 100 Hz step:
    ranges (Fig. 1) and tracked by PD+G.
 
 The controller sees only measurements (encoders, pose, wrench); it never knows whether the robot is real.
+The loop (controlcore.loop) calls ``update``: the tick with its period checked, which never raises (a fault
+is the output's ``status``); the controller owns the exercise's progress, phase and current profile row.
 """
 
 from __future__ import annotations
