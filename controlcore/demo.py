@@ -8,6 +8,7 @@ module never knows which robot it drives.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -55,7 +56,7 @@ def run_demo(
         f"Type II evader + PD+G; thresholds Omega_lim {cfg.evader.omega_lim_deg} deg, |J_D|_lim {cfg.evader.det_lim}\n"
     )
     every = round(PRINT_EVERY_S / dt)
-    seen = {"k": 0, "om": np.inf, "det": np.inf, "dev": 0.0, "engaged": 0}
+    seen: dict[str, float] = {"k": 0, "om": math.inf, "det": math.inf, "dev": 0.0, "engaged": 0}
     ended: list[str] = []
 
     def listen(rec: Record) -> None:
@@ -63,7 +64,7 @@ def run_demo(
             ended.append(rec.text)
         if type(rec) is not TickRecord or rec.out is None:
             return
-        res, k = rec.out, seen["k"]
+        res, k = rec.out, int(seen["k"])
         dev = float(np.abs(rec.q - controller.q_demo[min(k, controller.rows - 1)]).max())
         seen["om"] = min(seen["om"], res.indices.omega_min_deg)
         seen["det"] = min(seen["det"], abs(res.indices.det_jd))
@@ -82,7 +83,7 @@ def run_demo(
     loop.run_session()
     wall = time.perf_counter() - start
     out.write(
-        f"done: {seen['k']} ticks in {wall:.2f} s wall | Omega_min lowest {seen['om']:.3f} deg "
+        f"done: {seen['k']:.0f} ticks in {wall:.2f} s wall | Omega_min lowest {seen['om']:.3f} deg "
         f"| |det J_D| lowest {seen['det']:.4f} | evader engaged {seen['engaged'] * dt:.2f} s | largest departure "
         f"from the reference {seen['dev'] * 1e3:.2f} mm" + (f" | FAULTED: {ended[0]}" if ended else "") + "\n"
     )

@@ -535,7 +535,8 @@ class Loop:
         if verb == "start":
             if st != RunState.LOADED:
                 return Reply(False, st, f"cannot start while {st.value}: load an exercise first")
-            assert self.controller is not None and self.session is not None and q is not None and now is not None
+            assert self.controller is not None and self.session is not None
+            assert q is not None and y is not None and now is not None
             refuse = arg(self.session) if arg is not None else None
             if refuse is not None:
                 return Reply(False, st, refuse)

@@ -40,7 +40,7 @@ import zenoh
 from controlcore import wire
 from controlcore.controller import Controller, ControllerConfig
 from controlcore.interfaces import Robot
-from controlcore.kinematics import evaluate_pose
+from controlcore.kinematics import PoseIndices, evaluate_pose
 from controlcore.loop import (
     Clock,
     EvaderChange,
@@ -238,7 +238,8 @@ class CoreService:
                         log.flush_due(msg["t_s"])
                     except OSError as exc:
                         text = f"the session log failed at tick {session_seq}: {exc.strerror}"
-                        log = self._log_failed(log, msg["session"], msg["t_s"], text)
+                        self._log_failed(log, msg["session"], msg["t_s"], text)
+                        log = None
                     session_seq += 1
                 msg["sent_ns"] = time.monotonic_ns()
                 self._pub_state.put(wire.encode(msg))
@@ -259,7 +260,8 @@ class CoreService:
                 try:
                     log = SessionLog(self.cfg.log_dir, rec.session, self.cfg.robot, self.cfg.dt_s, rec.t_s)
                 except OSError as exc:
-                    log = self._log_failed(None, rec.session, rec.t_s, f"cannot open the session log: {exc.strerror}")
+                    self._log_failed(None, rec.session, rec.t_s, f"cannot open the session log: {exc.strerror}")
+                    log = None
                 session_seq = 0
             elif isinstance(rec, SessionClosed) and log is not None:
                 try:
@@ -275,8 +277,7 @@ class CoreService:
 
     def _log_failed(self, log: SessionLog | None, session: str, now: float, text: str) -> None:
         """Telemetry thread: give up on the log (the disk is full or gone), say so, and have the loop stop
-        the exercise safely: a session that cannot be recorded must not go on. Returns None, the log from
-        now on."""
+        the exercise safely: a session that cannot be recorded must not go on."""
         if log is not None:
             log.abandon()
         self.loop.request_safe_stop(text)
@@ -288,13 +289,14 @@ class CoreService:
 
     def _state_message(self, rec: TickRecord) -> dict:
         out, y = rec.out, rec.y
+        ind: PoseIndices | None
         if out is not None:
             ind = out.indices
             q_ref, f_eva, f_adm, tau = out.q_ref, out.f_eva, out.f_adm, out.tau
             progress, phase, ev, pin = out.progress, out.phase, out.evader_active, out.sing_pin
         else:
             ind = evaluate_pose(y) if np.all(np.isfinite(y)) else None
-            q_ref, f_eva, f_adm, tau = None, [0.0] * 4, [0.0] * 4, [0.0] * 4
+            q_ref, f_eva, f_adm, tau = None, np.zeros(4), np.zeros(4), np.zeros(4)
             progress, phase, ev, pin = 0.0, 1.0, False, False
         return wire.state_message(
             t_s=rec.t_s,

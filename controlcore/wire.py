@@ -22,7 +22,13 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # numpy arrays are welcome where floats are (state_message lists them); no import at run time
+    import numpy as np
+    from numpy.typing import NDArray
+
+    Floats = Sequence[float] | NDArray[np.float64]
 
 __all__ = [
     "COMMANDS",
@@ -112,20 +118,20 @@ def state_message(
     state: str,
     progress: float,
     phase: float,
-    y_ref: Sequence[float] | None,
-    y: Sequence[float],
-    q_ref: Sequence[float] | None,
-    q: Sequence[float],
-    omega_deg: Sequence[float],
+    y_ref: Floats | None,
+    y: Floats,
+    q_ref: Floats | None,
+    q: Floats,
+    omega_deg: Floats,
     omega_min_deg: float,
     pair: tuple[int, int],
     det_jd: float,
     evader_active: bool,
     sing_pin: bool,
-    wrench: Sequence[float],
-    f_eva: Sequence[float],
-    f_adm: Sequence[float],
-    tau: Sequence[float],
+    wrench: Floats,
+    f_eva: Floats,
+    f_adm: Floats,
+    tau: Floats,
     period_ms: float,
     jitter_ms: float,
     overruns: int,
