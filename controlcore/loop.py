@@ -27,7 +27,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
@@ -236,6 +236,7 @@ class LoopController(Protocol):
 
     rows: int
     q_demo: Array
+    y_demo: Array
 
     @property
     def finished(self) -> bool: ...
@@ -250,8 +251,10 @@ class LoopController(Protocol):
 
 
 class ApproachPlanner(Protocol):
-    def __call__(self, q_from: Array, q_to: Array, dt_s: float) -> Iterator[Array]:
-        """Per tick, the actuator lengths to servo to, from ``q_from`` to ``q_to``; checked and speed-limited."""
+    def __call__(self, y_from: Array, y_to: Array, dt_s: float) -> Iterable[Array]:
+        """Per tick, the actuator lengths to servo to, from the measured pose ``y_from`` to the profile's first
+        pose ``y_to``; checked and speed-limited (e.g. ``approach.plan_approach(...).lengths``).  Raises
+        ValueError naming the check a path fails: the start is then refused with that sentence."""
         ...
 
 
@@ -540,6 +543,12 @@ class Loop:
             refuse = arg(self.session) if arg is not None else None
             if refuse is not None:
                 return Reply(False, st, refuse)
+            path = None
+            if self._approach is not None:
+                try:
+                    path = iter(self._approach(y, self.controller.y_demo[0], self.dt_s))
+                except ValueError as exc:  # no checked path to the first pose: the robot stays where it is
+                    return Reply(False, st, f"cannot approach the exercise's first pose: {exc}")
             try:
                 self.robot.enable()
             except Exception as exc:  # the drives refuse: say why, stay loaded
@@ -550,8 +559,8 @@ class Loop:
             self._last_tau, self._last_omega = None, math.inf
             self._safe_stop = None
             self._listen(SessionOpened(self.session, now))
-            if self._approach is not None:
-                self._path = iter(self._approach(q, self.controller.q_demo[0], self.dt_s))
+            if path is not None:
+                self._path = path
                 self._transition(RunState.APPROACHING, f"session {self.session}: approaching the first pose")
             else:
                 self._begin_running(q, y, f"session {self.session} started")

@@ -12,6 +12,7 @@ import pytest
 import zenoh
 
 from controlcore import loop as loop_module
+from controlcore.approach import plan_approach
 from controlcore.controller import Controller, ControllerConfig, Measurement
 from controlcore.loop import Loop, RealTimeClock, RunState, SimClock, TickRecord, Transition
 from controlcore.service import CoreService, ServiceConfig, zenoh_config
@@ -128,14 +129,10 @@ def test_a_stall_counts_each_missed_deadline_once_and_re_anchors(monkeypatch):
     assert (missed, jitter) == (0, pytest.approx(2.0))  # late against the 50 ms deadline, none missed
 
 
-def _linear_approach(steps: int):
-    def plan(q_from: np.ndarray, q_to: np.ndarray, dt_s: float):
-        for k in range(1, steps + 1):
-            yield q_from + (q_to - q_from) * k / steps
-        for _ in range(steps):  # then hold the target while the drives settle
-            yield q_to
-
-    return plan
+def _planned_approach(y_from: np.ndarray, y_to: np.ndarray, dt_s: float) -> list[np.ndarray]:
+    """The checked minimum-jerk path (controlcore.approach), then half a second holding its end."""
+    lengths = plan_approach(y_from, y_to, dt_s).lengths
+    return [*lengths, *[lengths[-1]] * 50]
 
 
 def test_with_a_planner_start_approaches_the_first_pose_then_runs():
@@ -145,18 +142,24 @@ def test_with_a_planner_start_approaches_the_first_pose_then_runs():
     listen = lambda r: states.append(r.to) if isinstance(r, Transition) else None  # noqa: E731
     loop = Loop(
         robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, advance=robot.advance, listener=listen,
-        approach=_linear_approach(100),
+        approach=_planned_approach,
     )  # fmt: skip
     ctrl = Controller(profile)
     assert loop.apply("load", (ctrl, "s-approach")).ok
     assert loop.apply("start").state == RunState.APPROACHING
     gap0 = float(np.abs(robot.read_positions() - ctrl.q_demo[0]).max())
-    loop.run_session(max_ticks=201)  # 200 targets, then the tick that finds the path done
+    steps = len(_planned_approach(robot.read_pose().y, ctrl.y_demo[0], 0.01))
+    loop.run_session(max_ticks=steps + 1)  # every target, then the tick that finds the path done
     assert states[:3] == [RunState.LOADED, RunState.APPROACHING, RunState.RUNNING]
     gap = float(np.abs(robot.read_positions() - ctrl.q_demo[0]).max())
     assert gap0 > 0.005 and gap < 0.1 * gap0
     loop.run_session()
     assert loop.state == RunState.FINISHED and loop.fault is None
+    # a first pose the planner refuses (its straight path crosses the singularity): start refused, nothing moves
+    far = Loop(robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, approach=_planned_approach)
+    assert far.apply("load", (Controller(T1[2200:2600]), "s-far")).ok
+    r = far.apply("start")
+    assert not r.ok and r.state == RunState.LOADED and "Omega_min" in (r.reason or "")
 
 
 def test_a_controller_fault_is_a_status_and_the_loop_faults_on_it():
