@@ -20,9 +20,9 @@ import pytest
 import zenoh
 from sqlalchemy import text
 
-from controlcore.profiles import lab_table
 from controlcore.service import zenoh_config
 from controlcore.sessionlog import read_log
+from controlcore.tables import lab_table
 from db.engine import make_engine
 from tests.backend.test_cli_backend import GENU, environ
 from tests.test_service import free_port

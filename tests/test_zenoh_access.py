@@ -22,8 +22,8 @@ import pytest
 import zenoh
 
 from controlcore import wire
-from controlcore.profiles import lab_table
 from controlcore.service import CoreService, ServiceConfig, zenoh_config
+from controlcore.tables import lab_table
 from controlcore.zenoh_access import Credential, CredentialError, acl, ensure_credentials
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec

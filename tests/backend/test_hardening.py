@@ -230,7 +230,7 @@ def store_long_profile(database_url: str, rows: int, spike_row: int, spike_m: fl
     """A profile of ``rows`` rows stored directly (its table is larger than an upload may be): the lab's T1
     resampled, with a one-row spike of ``spike_m`` on xm at ``spike_row`` (0-based); its id and the spike's xm."""
     from backend import feasibility as feas
-    from controlcore.profiles import lab_table
+    from controlcore.tables import lab_table
     from db.engine import make_engine, make_sessionmaker
     from db.models import Profile
 
