@@ -219,7 +219,7 @@ def test_genu_up_restarts_a_killed_api_and_viewer_the_session_goes_on_and_ctrl_c
                 "patient_id": patient["id"],
                 "profile_id": profile["id"],
                 "robot": "genu1",
-                "start": (datetime.now(UTC) + timedelta(days=1)).isoformat(),
+                "start": (datetime.now(UTC) + timedelta(minutes=1)).isoformat(),  # inside its start window
                 "params": {"gain_adm": [0.004, 0.002, 0.04, 0.04], "speed_scale": 1.0},
             }
             sched = c.post("/schedules", json=body)
