@@ -44,7 +44,7 @@ def main() -> None:
     med, p99 = per_call_us(lambda: robot.advance(0.01), 1000)
     print(f"{'SimRobot.advance(10 ms) = 5 plant steps':48s} {med:8.1f}us {p99:8.1f}us")
     record("bench_sim", "SimRobot.advance(10 ms) = 5 plant steps", "us", med, p99)
-    pdg = PDGController()
+    pdg = PDGController(dt_s=0.01)
     q, y = robot.read_positions(), robot.read_pose().y
     pdg.reset(q)
     med, p99 = per_call_us(lambda: pdg.command(q, np.zeros(4), q, y), 5000)
@@ -54,7 +54,7 @@ def main() -> None:
     robot = SimRobot(profile[0], PatientSpec.relaxed_leg(), seed=0)
     t0 = time.perf_counter()
     limits = SafetyLimits(omega_unrecoverable_deg=0.001)
-    n = len(track(robot, lambda: robot.time_s, robot.advance, profile, PDGController(), limits=limits))
+    n = len(track(robot, lambda: robot.time_s, robot.advance, profile, PDGController(dt_s=0.01), limits=limits))
     wall = time.perf_counter() - t0
     sim_s = n * 0.01
     print(f"T1 under PD+G: {n} ticks ({sim_s:.2f} s simulated) in {wall:.2f} s wall = {sim_s / wall:.1f}x real time")

@@ -42,7 +42,11 @@ Vec4 = tuple[float, float, float, float]
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    """Every gain and limit of the combined controller; the paper's values (sec. VII.B) by default."""
+    """Every gain and limit of the combined controller; the paper's values (sec. VII.B) by default.
+
+    ``dt_s`` is the one declaration of the control period: the Controller passes it to the DMP, the
+    admittance, the evader and the PD+G (their parameter sets hold no period).
+    """
 
     dt_s: float = 0.01
     settling_eva_s: float = 0.2  # t_s_eva: the joint DMP's 2 % settling time
@@ -78,37 +82,38 @@ class ControllerConfig:
             raise ValueError(
                 "settling_adm_s must be 4 finite times longer than settling_eva_s (sec. VI: t_s_adm >> t_s_eva)"
             )
-        if abs(self.pdg.dt_s - self.dt_s) > 1e-12 or abs(self.evader.dt_s - self.dt_s) > 1e-12:
-            raise ValueError("pdg.dt_s and evader.dt_s must equal dt_s")
 
     @classmethod
     def build(cls, **overrides: object) -> ControllerConfig:
-        """The defaults with overrides; a dt_s override carries to the PD+G and evader periods.
+        """The defaults with overrides.
 
         ``pdg`` and ``evader`` may be given as objects or as dicts of their fields (from JSON), and
-        sequences where the config holds tuples; an unknown field raises ValueError naming it.
+        sequences where the config holds tuples; an unknown field raises ValueError naming it.  A ``dt_s``
+        inside ``pdg`` or ``evader`` is refused the same way: the period is the config's own ``dt_s``.
         """
-        dt = overrides.get("dt_s", cls.dt_s)
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(overrides) - known)
         if unknown:
             raise ValueError(f"unknown controller setting {unknown[0]!r}")
-        nested = {"pdg": PDGGains, "evader": EvaderParams}
+        nested: dict[str, type[PDGGains] | type[EvaderParams]] = {"pdg": PDGGains, "evader": EvaderParams}
         for name, kind in nested.items():
-            value = overrides.pop(name, kind())
+            if name not in overrides:
+                continue
+            value = overrides[name]
             if isinstance(value, dict):
+                if "dt_s" in value:
+                    raise ValueError(f"{name}.dt_s is not a setting: the period is the controller's dt_s")
                 fields = {f.name for f in dataclasses.fields(kind)}
                 bad = sorted(set(value) - fields)
                 if bad:
                     raise ValueError(f"unknown {name} setting {bad[0]!r}")
-                value = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
-            if not isinstance(value, kind):
+                overrides[name] = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+            elif not isinstance(value, kind):
                 raise ValueError(f"{name} must be a {kind.__name__} or an object of its fields")
-            overrides[name] = dataclasses.replace(value, dt_s=dt)
         for k, v in list(overrides.items()):
             if isinstance(v, list):
                 overrides[k] = tuple(v)
-        return cls(**overrides)  # type: ignore[arg-type]
+        return cls(**overrides)  # type: ignore[arg-type]  # values checked by __post_init__, types by the caller
 
 
 @dataclass(slots=True)
@@ -157,8 +162,8 @@ class Controller:
         self.admittance = Admittance(
             admittance_design(cfg.gain_adm, cfg.settling_adm_s, cfg.gain_eva_m_per_n, cfg.design_rule), cfg.dt_s
         )
-        self.evader = Evader(cfg.evader)
-        self.pdg = PDGController(cfg.pdg, cfg.body, cfg.geom)
+        self.evader = Evader(cfg.evader, dt_s=cfg.dt_s)
+        self.pdg = PDGController(cfg.pdg, cfg.body, cfg.geom, dt_s=cfg.dt_s)
         self._q_lo = list(cfg.geom.q_min)
         self._q_hi = list(cfg.geom.q_max)
         self.q_demo = q_d

@@ -49,14 +49,13 @@ class EvaderParams:
     ki: float = 10.0
     omega_lim_deg: float = 2.0
     det_lim: float = 0.015
-    dt_s: float = 0.01
 
     def __post_init__(self) -> None:
         for name in ("kp", "kd", "ki"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ValueError(f"evader gain {name} must be finite and non-negative")
-        for name in ("omega_lim_deg", "det_lim", "dt_s"):
+        for name in ("omega_lim_deg", "det_lim"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"evader {name} must be positive and finite")
@@ -67,11 +66,16 @@ class Evader:
 
     The period's arithmetic is compiled (``_kernels.evader_step``, eqs. 20-25); the state is kept in lists
     of floats, and ``int_omega``, ``int_det``, ``directions`` and ``force`` read it as arrays.
+    ``dt_s`` is the control period of the integrators and the derivative: the caller's
+    (ControllerConfig.dt_s for the combined controller).
     """
 
-    def __init__(self, params: EvaderParams | None = None) -> None:
+    def __init__(self, params: EvaderParams | None = None, *, dt_s: float) -> None:
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise ValueError("the evader's dt_s must be a positive period in s")
         self.p = p = params or EvaderParams()
-        self._gains = (float(p.kp), float(p.kd), float(p.ki), float(p.dt_s))
+        self.dt_s = dt_s
+        self._gains = (float(p.kp), float(p.kd), float(p.ki), float(dt_s))
         self.reset()
 
     def reset(self) -> None:

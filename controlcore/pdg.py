@@ -38,7 +38,6 @@ class PDGGains:
     kp_n_per_m: tuple[float, float, float, float] = (5.0e4, 5.0e4, 5.0e4, 5.0e4)
     kd_n_s_per_m: tuple[float, float, float, float] = (1.5e3, 1.5e3, 1.5e3, 1.5e3)
     tau_max_n: float = 1500.0
-    dt_s: float = 0.01
 
     def __post_init__(self) -> None:
         for name in ("kp_n_per_m", "kd_n_s_per_m"):
@@ -47,12 +46,13 @@ class PDGGains:
                 raise ValueError(f"{name} must be 4 finite non-negative gains")
         if not (self.tau_max_n > 0.0 and math.isfinite(self.tau_max_n)):
             raise ValueError("tau_max_n must be a positive force in N")
-        if not (self.dt_s > 0.0 and math.isfinite(self.dt_s)):
-            raise ValueError("dt_s must be a positive period in s")
 
 
 class PDGController:
     """Stateful PD+G: holds the previous encoder sample for the velocity estimate.
+
+    ``dt_s`` is the control period the velocity estimate divides by: the caller's (ControllerConfig.dt_s
+    for the combined controller), never a gain.
 
     ``command`` runs compiled (``_kernels.pdg``); ``gravity_term`` is its gravity balance in numpy, the
     reference the tests hold it to.
@@ -64,12 +64,17 @@ class PDGController:
         body: BodyParams | None = None,
         geom: Geometry = PAPER_GEOMETRY,
         gravity: bool = True,
+        *,
+        dt_s: float,
     ) -> None:
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise ValueError("dt_s must be a positive period in s")
         self.gains = g = gains or PDGGains()
+        self.dt_s = dt_s
         self.body = body or BodyParams()
         self.geom = geom
         self.gravity = gravity
-        self._gains = (*map(float, g.kp_n_per_m), *map(float, g.kd_n_s_per_m), float(g.dt_s), float(g.tau_max_n))
+        self._gains = (*map(float, g.kp_n_per_m), *map(float, g.kd_n_s_per_m), float(dt_s), float(g.tau_max_n))
         self._body = self.body._scalars if gravity else None
         self._q_prev: Sequence[float] | Array | None = None
 

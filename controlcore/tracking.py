@@ -42,12 +42,12 @@ class TickRecord:
 class ProfileTracker:
     """PD+G on IK(y_ref) of the table, one row per period (``rate`` < 1 slows the rows, hold keeps the row)."""
 
-    def __init__(self, profile: Array, pdg: PDGController, dt_s: float) -> None:
+    def __init__(self, profile: Array, pdg: PDGController) -> None:
         self.y_demo = np.asarray(profile, dtype=float)
-        self.q_demo, self._qd = reference_lengths(self.y_demo, dt_s)
+        self.q_demo, self._qd = reference_lengths(self.y_demo, pdg.dt_s)
         self.rows = len(self.q_demo)
         self.pdg = pdg
-        self.dt_s = dt_s
+        self.dt_s = pdg.dt_s
         self._at = 0.0
 
     @property
@@ -91,12 +91,12 @@ def track(
     advance: Callable[[float], None],
     profile: Array,
     pdg: PDGController,
-    dt_s: float = 0.01,
     limits: SafetyLimits | None = None,
 ) -> list[TickRecord]:
-    """Run the table row by row, one row per period, until its end or a watchdog's fault; what each tick
-    measured and commanded."""
-    tracker = ProfileTracker(profile, pdg, dt_s)
+    """Run the table row by row, one row per period (the PD+G's dt_s), until its end or a watchdog's
+    fault; what each tick measured and commanded."""
+    tracker = ProfileTracker(profile, pdg)
+    dt_s = pdg.dt_s
     records: list[TickRecord] = []
 
     def listen(rec: Record) -> None:

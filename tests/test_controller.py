@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -11,7 +10,6 @@ from scipy.optimize import brentq
 
 from controlcore.controller import Controller, ControllerConfig, Measurement
 from controlcore.dynamics import pose_to_platform_wrench
-from controlcore.evader import EvaderParams
 from controlcore.kinematics import forward_kinematics, inverse_kinematics, jacobian
 from controlcore.pdg import PDGGains
 from controlcore.tables import lab_table
@@ -61,10 +59,9 @@ def test_defaults_are_the_papers():
     assert cfg.dt_s == 0.01
     assert (cfg.settling_eva_s, cfg.gain_eva_m_per_n) == (0.2, 0.001)
     ev = cfg.evader
-    assert (ev.kp, ev.kd, ev.ki, ev.omega_lim_deg, ev.det_lim, ev.dt_s) == (5.0, 0.1, 10.0, 2.0, 0.015, 0.01)
+    assert (ev.kp, ev.kd, ev.ki, ev.omega_lim_deg, ev.det_lim) == (5.0, 0.1, 10.0, 2.0, 0.015)
     assert cfg.gain_adm == (0.004, 0.002, 0.04, 0.04)
     assert cfg.settling_adm_s == (4.0, 2.0, 4.0, 4.0)
-    assert cfg.pdg.dt_s == 0.01
     assert cfg.evader_enabled and cfg.admittance_enabled and cfg.sing_pin_enabled
 
 
@@ -90,14 +87,19 @@ def test_bad_values_raise_naming_the_field(field, value):
         ControllerConfig.build(**{field: value})
 
 
-def test_build_carries_dt_to_pdg_and_evader():
-    cfg = ControllerConfig.build(dt_s=0.005, evader=EvaderParams(kp=2.0), pdg=PDGGains(tau_max_n=900.0))
-    assert cfg.dt_s == cfg.pdg.dt_s == cfg.evader.dt_s == 0.005
-    assert cfg.evader.kp == 2.0 and cfg.pdg.tau_max_n == 900.0  # the other overrides survive
-    with pytest.raises(ValueError, match=r"pdg\.dt_s and evader\.dt_s"):
-        ControllerConfig(dt_s=0.005)
-    with pytest.raises(ValueError, match="dt_s"):
-        ControllerConfig(evader=dataclasses.replace(EvaderParams(), dt_s=0.02))
+def test_dt_is_declared_once_and_passed_to_pdg_and_evader(t1):
+    cfg = ControllerConfig.build(dt_s=0.005, evader={"kp": 2.0}, pdg=PDGGains(tau_max_n=900.0))
+    assert cfg.evader.kp == 2.0 and cfg.pdg.tau_max_n == 900.0
+    c = Controller(t1[:10], config=cfg)
+    assert c.dmp.dt_s == c.pdg.dt_s == c.evader.dt_s == 0.005
+    assert c.evader._gains[3] == 0.005 and c.pdg._gains[8] == 0.005  # what the compiled kernels divide by
+    for name in ("pdg", "evader"):
+        with pytest.raises(ValueError, match=rf"{name}\.dt_s is not a setting"):
+            ControllerConfig.build(**{name: {"dt_s": 0.02}})
+    with pytest.raises(ValueError, match="unknown evader setting 'gain'"):
+        ControllerConfig.build(evader={"gain": 1.0})
+    with pytest.raises(ValueError, match="pdg must be a PDGGains"):
+        ControllerConfig.build(pdg=None)
 
 
 # -- open loop on T1 with perfect measurements -------------------------------------------------------------

@@ -17,6 +17,7 @@ from controlcore.dynamics import (
 from controlcore.kinematics import inverse_kinematics, jacobian
 from controlcore.pdg import PDGController, PDGGains
 
+DT = 0.01  # the control period [s]
 RNG = np.random.default_rng(7)
 POSES = np.column_stack(
     (RNG.uniform(-0.03, 0.08, 20), RNG.uniform(0.64, 0.76, 20), RNG.uniform(-0.05, 0.2, 20), RNG.uniform(-0.2, 0.3, 20))
@@ -73,7 +74,7 @@ def test_wrench_maps_conserve_power(y):
 
 @pytest.mark.parametrize("y", POSES[:8])
 def test_pdg_gravity_term_balances_gravity_through_the_actuators(y):
-    pdg = PDGController(body=BODY)
+    pdg = PDGController(body=BODY, dt_s=DT)
     g = pdg.gravity_term(y)
     assert np.allclose(jacobian(y).T @ g, -gravity_force(y, BODY), atol=1e-9)
 
@@ -82,13 +83,13 @@ def test_pdg_gravity_term_balances_gravity_through_the_actuators(y):
 def test_pdg_command_is_the_law_with_the_gravity_term(y):
     """The compiled PD+G against its numpy form: Kp e + Kd (qd_ref - dq / dt) + G, saturated."""
     gains = PDGGains(kp_n_per_m=(5e4, 4e4, 3e4, 2e4), kd_n_s_per_m=(1.5e3, 1e3, 500.0, 100.0), tau_max_n=1500.0)
-    pdg = PDGController(gains, body=BODY)
+    pdg = PDGController(gains, body=BODY, dt_s=DT)
     q = inverse_kinematics(y)
     q_prev, q_ref, qd_ref = q - RNG.normal(scale=1e-4, size=4), q + RNG.normal(scale=2e-3, size=4), RNG.normal(size=4)
     pdg.reset(q_prev)
     want = (
         np.array(gains.kp_n_per_m) * (q_ref - q)
-        + np.array(gains.kd_n_s_per_m) * (qd_ref - (q - q_prev) / gains.dt_s)
+        + np.array(gains.kd_n_s_per_m) * (qd_ref - (q - q_prev) / pdg.dt_s)
         + pdg.gravity_term(y)
     )
     got = pdg.command(q_ref.tolist(), qd_ref.tolist(), q.tolist(), y.tolist(), jacobian(y).tolist())
@@ -98,7 +99,9 @@ def test_pdg_command_is_the_law_with_the_gravity_term(y):
 
 
 def test_pdg_law_and_saturation():
-    pdg = PDGController(PDGGains(kp_n_per_m=(1e4,) * 4, kd_n_s_per_m=(100.0,) * 4, tau_max_n=50.0), gravity=False)
+    pdg = PDGController(
+        PDGGains(kp_n_per_m=(1e4,) * 4, kd_n_s_per_m=(100.0,) * 4, tau_max_n=50.0), gravity=False, dt_s=DT
+    )
     q = np.full(4, 0.7)
     pdg.reset(q)
     tau = pdg.command(q + [1e-3, -1e-3, 0.0, 0.0], np.zeros(4), q, [0.05, 0.73, 0.07, 0.0])
@@ -124,3 +127,5 @@ def test_bad_gains_name_the_field():
         PDGGains(kp_n_per_m=(1.0, 2.0, 3.0))
     with pytest.raises(ValueError, match="tau_max_n"):
         PDGGains(tau_max_n=0.0)
+    with pytest.raises(ValueError, match="dt_s"):
+        PDGController(dt_s=0.0)

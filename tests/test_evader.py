@@ -13,6 +13,7 @@ from controlcore.dmp import DMP, design_msd
 from controlcore.evader import DIRECTIONS, Evader, EvaderParams
 from controlcore.kinematics import evaluate_pose, omega_angles, omega_min
 
+DT = 0.01  # the control period [s], the controller's dt_s
 ABOVE = 0.1  # |det J_D| well above the 0.015 limit
 T1_END = np.array([0.0166, 0.7076, 0.150447, 0.316777])  # lab T1 pose nearest the singularity
 
@@ -31,14 +32,14 @@ class Scripted:
 
 
 def test_errors_are_normalised_to_the_limits():
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     e_om, e_j = ev.errors(1.5, -0.012)
     assert e_om == pytest.approx(0.25)  # eq. 19
     assert e_j == pytest.approx(0.2)  # eq. 21, on |det J_D|
 
 
 def test_inactive_above_both_limits():
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     score = Scripted()
     for om, det in [(3.0, 0.02), (2.0, 0.015), (10.0, -0.5), (2.5, 0.03)]:
         f = ev.update(om, (2, 3), det, score)
@@ -52,7 +53,7 @@ def test_inactive_above_both_limits():
 def test_omega_pid_by_hand_on_the_pair_only():
     # Kp 5, Kd 0.1, Ki 10, dt 0.01; the pair (2, 3) is limbs 3 and 4.  Candidate 3 scores highest but
     # is outside the actuator ranges; of the inside ones candidate 2, d = (-1, +1), is the best.
-    ev = Evader(EvaderParams(kp=5.0, kd=0.1, ki=10.0, dt_s=0.01))
+    ev = Evader(EvaderParams(kp=5.0, kd=0.1, ki=10.0), dt_s=DT)
     score = Scripted(inside=(True, True, True, False), omega=(0.5, 1.0, 2.0, 9.0))
     ev.update(3.0, (2, 3), ABOVE, score)  # e = -0.5: inactive, but it is the derivative's previous value
     # omega, then by hand: e = 1 - omega / 2, de = (e - e_prev) / dt, I += e dt, |f| = max(5 e + 0.1 de + 10 I, 0)
@@ -77,7 +78,7 @@ def test_omega_pid_by_hand_on_the_pair_only():
 
 def test_outside_candidates_are_never_chosen_while_an_inside_one_exists():
     rng = np.random.default_rng(11)
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     for _ in range(300):
         inside = rng.random(4) < 0.5
         inside[rng.integers(4)] = True
@@ -88,20 +89,20 @@ def test_outside_candidates_are_never_chosen_while_an_inside_one_exists():
         assert inside[k]
         assert score.omega[k] == max(score.omega[inside])
     # none inside: the highest Omega is still taken
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     score = Scripted((False,) * 4, (1.0, 4.0, 2.0, 3.0))
     f = ev.update(1.0, (0, 3), ABOVE, score)
     assert f[0] > 0.0 and f[3] < 0.0
 
 
 def test_det_index_adds_its_own_pid_and_both_sum():
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     f = ev.update(5.0, (2, 3), 0.012, Scripted())  # Omega above, det below: e_J = 0.2
     mag = 5.0 * 0.2 + 0.0 + 10.0 * 0.002
     np.testing.assert_allclose(f, [0.0, 0.0, mag, mag], rtol=1e-12)  # ties keep (+1, +1)
     np.testing.assert_allclose(ev.int_det, [0.0, 0.0, 0.002, 0.002], rtol=1e-12)
     np.testing.assert_array_equal(ev.int_omega, np.zeros(4))
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     f = ev.update(1.0, (2, 3), -0.012, Scripted())  # both: e_Omega = 0.5, e_J = 0.2
     mag = (2.5 + 10.0 * 0.005) + (1.0 + 10.0 * 0.002)
     np.testing.assert_allclose(f, [0.0, 0.0, mag, mag], rtol=1e-12)
@@ -109,7 +110,7 @@ def test_det_index_adds_its_own_pid_and_both_sum():
 
 
 def test_exit_keeps_only_the_discharging_integral_action():
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     score = Scripted(omega=(0.0, 3.0, 1.0, 0.0))  # d = (+1, -1)
     for _ in range(30):
         ev.update(1.0, (2, 3), 0.012, score)
@@ -137,7 +138,7 @@ _tick = st.tuples(
 @settings(database=None, derandomize=True, deadline=None, max_examples=150)
 @given(st.lists(_tick, min_size=1, max_size=60))
 def test_integrators_never_negative_and_idle_limbs_never_pushed(ticks):
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     for om, det, pair, pref in ticks:
         omega = np.zeros(4)
         omega[pref] = 1.0
@@ -150,7 +151,7 @@ def test_integrators_never_negative_and_idle_limbs_never_pushed(ticks):
 
 
 def test_limb_leaving_the_pair_keeps_its_force_and_integrator():
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     score = Scripted(omega=(0.0, 3.0, 1.0, 0.0))
     for _ in range(20):
         f = ev.update(1.0, (2, 3), ABOVE, score)
@@ -165,7 +166,7 @@ def test_limb_leaving_the_pair_keeps_its_force_and_integrator():
 
 
 def test_alternating_preference_flips_directions_and_counts():
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     prefer = [Scripted(omega=(2.0, 0.0, 0.0, 1.0)), Scripted(omega=(1.0, 0.0, 0.0, 2.0))]
     dirs = []
     for k in range(6):
@@ -178,7 +179,7 @@ def test_alternating_preference_flips_directions_and_counts():
 
 
 def test_ties_keep_the_directions_in_use():
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     ev.update(1.0, (2, 3), ABOVE, Scripted(omega=(0.0, 0.0, 0.0, 1.0)))  # now d = (-1, -1)
     for _ in range(5):  # every candidate equally good (as with a zero magnitude): no change, no flip
         f = ev.update(1.0, (2, 3), ABOVE, Scripted(omega=(1.0, 1.0, 1.0, 1.0)))
@@ -188,11 +189,17 @@ def test_ties_keep_the_directions_in_use():
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("kp", -1.0), ("kd", math.nan), ("ki", math.inf), ("omega_lim_deg", 0.0), ("det_lim", -0.01), ("dt_s", 0.0)],
+    [("kp", -1.0), ("kd", math.nan), ("ki", math.inf), ("omega_lim_deg", 0.0), ("det_lim", -0.01)],
 )
 def test_evader_params_validation_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         EvaderParams(**{field: value})
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, math.nan, math.inf])
+def test_evader_refuses_a_period_that_is_not_positive(dt):
+    with pytest.raises(ValueError, match="dt_s"):
+        Evader(dt_s=dt)
 
 
 def test_paper_t1_directions_are_plus_limb3_minus_limb4():
@@ -209,7 +216,7 @@ def test_paper_t1_directions_are_plus_limb3_minus_limb4():
         y = T1_END + np.linalg.solve(ind.jd, (dmp.lookahead(c, 1) - ind.q).T).T
         return np.ones(4, dtype=bool), omega_min(omega_angles(y))[0]
 
-    ev = Evader()
+    ev = Evader(dt_s=DT)
     for _ in range(5):
         f = ev.update(ind.omega_min_deg, ind.pair, ind.det_jd, score)
         assert f[2] > 0.0 and f[3] < 0.0 and f[0] == 0.0 and f[1] == 0.0

@@ -24,7 +24,7 @@ def psi_ramp(peak_nm: float, start_s: float = 0.5, ramp_s: float = 2.5) -> Patie
 def hold(y0: np.ndarray, patient: PatientSpec, seconds: float, gravity: bool = True, seed: int = 1):
     """Hold IK(y0) with PD+G; returns the true poses per tick, the commands, and whether it ran away."""
     sim = SimRobot(y0, patient, seed=seed)
-    pdg = PDGController(gravity=gravity)
+    pdg = PDGController(gravity=gravity, dt_s=DT)
     q_ref = inverse_kinematics(y0)
     sim.enable()
     pdg.reset(sim.read_positions())
