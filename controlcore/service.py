@@ -250,17 +250,17 @@ class CoreService:
                 break
             if isinstance(rec, TickRecord):
                 msg = self._state_message(rec)
-                if log is not None and msg["session"] is not None:
+                if log is not None and msg.session is not None:
                     try:
                         log.append(wire.log_line(msg, session_seq))
-                        log.flush_due(msg["t_s"])
+                        log.flush_due(msg.t_s)
                     except OSError as exc:
                         text = f"the session log failed at tick {session_seq}: {exc.strerror}"
-                        self._log_failed(log, msg["session"], msg["t_s"], text)
+                        self._log_failed(log, msg.session, msg.t_s, text)
                         log = None
                     session_seq += 1
-                msg["sent_ns"] = time.monotonic_ns()
-                self._pub_state.put(wire.encode(msg))
+                msg.sent_ns = time.monotonic_ns()
+                self._pub_state.put(msg.to_json())
             elif isinstance(rec, Transition):
                 extra: dict[str, Any] = {"from": rec.frm.value, "to": rec.to.value}
                 if rec.cause is not None:
@@ -305,7 +305,7 @@ class CoreService:
         if self._session_z is not None:
             self._pub_events.put(wire.encode(ev))
 
-    def _state_message(self, rec: TickRecord) -> dict:
+    def _state_message(self, rec: TickRecord) -> wire.StateMessage:
         out, y = rec.out, rec.y
         ind: PoseIndices | None
         if out is not None:

@@ -278,7 +278,7 @@ class Viewer:
 
     # ------------------------------------------------------------------ drawing
     def update(self, msg: dict) -> None:
-        """Apply one state message (``controlcore.wire.state_message``) to the scene and the panel.
+        """Apply one state message (``controlcore.wire.StateMessage``, decoded JSON) to the scene and the panel.
 
         Raises ValueError for a message whose y, y_ref or wrench have the wrong shape; the scene is
         then left as it was.
