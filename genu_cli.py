@@ -11,6 +11,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 EXIT_USAGE = 2
 
@@ -20,7 +21,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{self.prog}: {message.rstrip('.')}.\n")
         raise SystemExit(EXIT_USAGE)
 
@@ -278,18 +279,18 @@ def cmd_core(args: argparse.Namespace) -> int:
             patient = PatientSpec.parse(args.patient)
         except ValueError as exc:
             raise UsageError(str(exc)) from None
-        robot = SimRobot(y0, patient, seed=args.seed)
-        service = CoreService(robot, config, zcfg, advance=robot.advance, clock=lambda: robot.time_s)
+        sim = SimRobot(y0, patient, seed=args.seed)
+        service = CoreService(sim, config, zcfg, advance=sim.advance, clock=lambda: sim.time_s)
     else:
         from drivers.lab import lab_robot
 
         if args.mocap_server is None or args.ft_address is None:
             raise UsageError("the lab driver needs --mocap-server and --ft-address (and --mocap-body)")
         try:
-            robot = lab_robot(args.mocap_server, args.mocap_body, args.ft_address)
+            lab = lab_robot(args.mocap_server, args.mocap_body, args.ft_address)
         except (ValueError, OSError) as exc:
             raise UsageError(f"cannot connect the lab driver: {exc}") from None
-        service = CoreService(robot, config, zcfg)
+        service = CoreService(lab, config, zcfg)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

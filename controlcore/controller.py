@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -84,7 +85,7 @@ class ControllerConfig:
             )
 
     @classmethod
-    def build(cls, **overrides: object) -> ControllerConfig:
+    def build(cls, **overrides: Any) -> ControllerConfig:
         """The defaults with overrides.
 
         ``pdg`` and ``evader`` may be given as objects or as dicts of their fields (from JSON), and
@@ -107,13 +108,14 @@ class ControllerConfig:
                 bad = sorted(set(value) - fields)
                 if bad:
                     raise ValueError(f"unknown {name} setting {bad[0]!r}")
-                overrides[name] = kind(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+                given: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+                overrides[name] = kind(**given)
             elif not isinstance(value, kind):
                 raise ValueError(f"{name} must be a {kind.__name__} or an object of its fields")
         for k, v in list(overrides.items()):
             if isinstance(v, list):
                 overrides[k] = tuple(v)
-        return cls(**overrides)  # type: ignore[arg-type]  # values checked by __post_init__, types by the caller
+        return cls(**overrides)
 
 
 @dataclass(slots=True)

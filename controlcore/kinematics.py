@@ -16,8 +16,10 @@ hold to the array functions.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -103,13 +105,13 @@ class Geometry:
                 raise ValueError(f"actuator {i + 1} range must satisfy 0 < q_min < q_max, got [{lo}, {hi}]")
 
     @classmethod
-    def from_vector(cls, params: ArrayLike, **limits: object) -> Geometry:
+    def from_vector(cls, params: ArrayLike, **limits: Any) -> Geometry:
         """Build from the lab's 11-vector (R1, R2, R3, d_s, beta_FD, beta_FI, Rm1, Rm2, Rm3, beta_MD, beta_MI)."""
         p = np.asarray(params, dtype=float).ravel()
         if p.shape != (11,):
             raise ValueError(f"a geometry vector has 11 parameters, got {p.size}")
-        names = ("r1", "r2", "r3", "d_s", "beta_fd", "beta_fi", "rm1", "rm2", "rm3", "beta_md", "beta_mi")
-        return cls(**dict(zip(names, map(float, p), strict=True)), **limits)  # type: ignore[arg-type]
+        r1, r2, r3, d_s, beta_fd, beta_fi, rm1, rm2, rm3, beta_md, beta_mi = map(float, p)
+        return cls(r1, r2, r3, d_s, beta_fd, beta_fi, rm1, rm2, rm3, beta_md, beta_mi, **limits)
 
     @cached_property
     def base_points(self) -> Array:
@@ -444,13 +446,13 @@ def limit_violations(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> list[str]
 # functions above.
 
 
-def evaluate_pose(y: ArrayLike, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
+def evaluate_pose(y: Sequence[float] | Array, geom: Geometry = PAPER_GEOMETRY) -> PoseIndices:
     """IK, J_D, det J_D and the six Omega_ij at one pose, compiled.
 
     A pure-translation OTS (a zero (a, b) column of adj(J_D)) gives NaN in every pair it is in, and counts
     as 0 for the minimum; the pair is the first smallest in the order 12 13 14 23 24 34.
     """
-    y0, y1, y2, y3 = map(float, y)  # type: ignore[arg-type]
+    y0, y1, y2, y3 = map(float, y)
     return pose_indices(*_kernels.pose_indices(y0, y1, y2, y3, geom._scalars))
 
 

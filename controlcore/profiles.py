@@ -85,9 +85,10 @@ def parse_table(
         index = list(range(len(columns)))
         width = len(columns)
     out = np.empty((len(lines), len(columns)))
-    check_time = t_index is not None and dt_s is not None
     labels = list(columns) + ["time"]
-    cols = index + ([t_index] if check_time else [])
+    # the time column is read only to be checked against a given period
+    cols = index if t_index is None or dt_s is None else [*index, t_index]
+    period = math.nan if dt_s is None else dt_s
     t_prev = math.nan
     for k, (row, line) in enumerate(lines):
         cells = _split(line, sep)
@@ -103,9 +104,9 @@ def parse_table(
             if col < len(columns):
                 out[k, col] = v
             else:
-                if k > 0 and abs(v - t_prev - dt_s) > 1e-6:  # type: ignore[operator]
+                if k > 0 and abs(v - t_prev - period) > 1e-6:
                     raise TableError(
-                        f"{name} row {row} column time steps by {v - t_prev:.6g} s where the period is {dt_s:g} s "
+                        f"{name} row {row} column time steps by {v - t_prev:.6g} s where the period is {period:g} s "
                         "(give the table's period with --dt)"
                     )
                 t_prev = v

@@ -29,7 +29,8 @@ FLUSH_EVERY_S = 1.0
 _SESSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
 
 
-def check_session_id(session: str) -> str:
+def check_session_id(session: object) -> str:
+    """``session`` as a session id, or ValueError (it comes from a request: any JSON value)."""
     if not isinstance(session, str) or not _SESSION_ID.fullmatch(session):
         raise ValueError("session id must be 1-64 letters, digits, '_', '.' or '-', starting with a letter or digit")
     return session

@@ -7,6 +7,7 @@ and refuses ``start`` with the reason.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -83,10 +84,10 @@ class LabRobot:
         return self.ft.fault() or self.actuators.fault()
 
 
-def lab_robot(mocap_server: str, rigid_body_id: int, ft_address: str, **natnet: object) -> LabRobot:
+def lab_robot(mocap_server: str, rigid_body_id: int, ft_address: str, **natnet: Any) -> LabRobot:
     """A connected lab robot; configuration errors raise ValueError naming the field."""
     config = LabConfig(
-        natnet=NatNetConfig(server_address=mocap_server, rigid_body_id=rigid_body_id, **natnet),  # type: ignore[arg-type]
+        natnet=NatNetConfig(server_address=mocap_server, rigid_body_id=rigid_body_id, **natnet),
         netft=NetFTConfig(address=ft_address),
     )
     return LabRobot(config).connect()

@@ -28,7 +28,7 @@ class _RevalidatedFiles(StaticFiles):
     version in their names, so a clinic screen picks up a new release on its next reload."""
 
     def file_response(
-        self, full_path: os.PathLike[str], stat_result: os.stat_result, scope: Scope, status_code: int = 200
+        self, full_path: str | os.PathLike[str], stat_result: os.stat_result, scope: Scope, status_code: int = 200
     ) -> Response:
         response = super().file_response(full_path, stat_result, scope, status_code)
         response.headers.update(_REVALIDATE)

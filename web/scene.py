@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TypeGuard
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -179,7 +180,16 @@ def icosphere_mesh(subdivisions: int = 2) -> tuple[Array, NDArray[np.uint32]]:
     outside.  Scaled per instance by r it draws a joint of radius r; vertices are shared, so it shades smooth.
     """
     g = (1.0 + math.sqrt(5.0)) / 2.0
-    corners = [(-1, g, 0), (1, g, 0), (-1, -g, 0), (1, -g, 0), (0, -1, g), (0, 1, g), (0, -1, -g), (0, 1, -g)]
+    corners: list[tuple[float, float, float]] = [
+        (-1, g, 0),
+        (1, g, 0),
+        (-1, -g, 0),
+        (1, -g, 0),
+        (0, -1, g),
+        (0, 1, g),
+        (0, -1, -g),
+        (0, 1, -g),
+    ]
     corners += [(g, 0, -1), (g, 0, 1), (-g, 0, -1), (-g, 0, 1)]
     vertices = [np.array(c, dtype=float) / math.hypot(1.0, g) for c in corners]
     faces = list(_ICOSAHEDRON_FACES)
@@ -192,7 +202,7 @@ def _ramp(value: float, lim: float) -> float:
     return min(1.0, max(0.0, (WARN_FACTOR * lim - value) / ((WARN_FACTOR - 1.0) * lim)))
 
 
-def _finite(v: float | None) -> bool:
+def _finite(v: float | None) -> TypeGuard[float]:
     return v is not None and math.isfinite(v)
 
 
@@ -219,7 +229,8 @@ def severity_color(s: float) -> tuple[int, int, int]:
         return GREY
     s = min(1.0, max(0.0, s))
     lo, hi, f = (GREEN, AMBER, 2.0 * s) if s <= 0.5 else (AMBER, RED, 2.0 * s - 1.0)
-    return tuple(round(a + f * (b - a)) for a, b in zip(lo, hi, strict=True))  # type: ignore[return-value]
+    red, green, blue = (round(a + f * (b - a)) for a, b in zip(lo, hi, strict=True))
+    return red, green, blue
 
 
 def limb_colors(omega_min_deg: float | None, det_jd: float | None, pair: ArrayLike) -> list[tuple[int, int, int]]:

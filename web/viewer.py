@@ -166,8 +166,8 @@ class _RobotNodes:
     def place(self, y: np.ndarray, geom: Geometry) -> None:
         drawing = robot_drawing(y, geom)
         centres, wxyzs, lengths = segment_transforms(drawing.limbs)
-        self.limbs.batched_positions = centres
-        self.limbs.batched_wxyzs = wxyzs
+        self.limbs.batched_positions = centres.astype(np.float32)  # the batched mesh's message is float32
+        self.limbs.batched_wxyzs = wxyzs.astype(np.float32)
         self.limbs.batched_scales = np.stack((self._radii, self._radii, lengths), axis=-1)
         self.platform.position = drawing.position
         self.platform.wxyz = drawing.wxyz
@@ -301,7 +301,7 @@ class Viewer:
                 self.ghost.place(y_ref, self.geom)
             shown = force is not None and float(np.linalg.norm(force)) >= WRENCH_MIN_N
             self.wrench.visible = shown
-            if shown:
+            if force is not None and shown:
                 self.wrench.points = np.array([[[0.0, 0.0, 0.0], WRENCH_SCALE_M_PER_N * force]])
             self.applied += 1
             self.last_applied = msg
@@ -352,8 +352,10 @@ class Viewer:
             started = time.monotonic()
             self._fresh.clear()
             msg = self._latest
+            if msg is None:  # _fresh is set by a message (or by close, which set _stop first)
+                continue
             try:
-                self.update(msg)  # type: ignore[arg-type]
+                self.update(msg)
             except (ValueError, TypeError):  # a malformed message must not end the view
                 self.invalid += 1
             due = started + DRAW_PERIOD_S

@@ -78,8 +78,7 @@ def _port(value: object, name: str, allow_zero: bool) -> None:
 
 
 def _positive(value: object, name: str) -> None:
-    ok = isinstance(value, int | float) and not isinstance(value, bool)
-    if not (ok and value > 0 and math.isfinite(value)):  # type: ignore[operator,arg-type]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not (value > 0 and math.isfinite(value)):
         raise NatNetConfigError(f"{name} must be a positive finite number of seconds, got {value!r}")
 
 
@@ -175,11 +174,11 @@ class NatNetConfig:
         _positive(self.keepalive_period_s, "keepalive_period_s")
         _positive(self.connect_retry_s, "connect_retry_s")
         transform = MocapTransform(
-            self.world_to_fixed_rotation,  # type: ignore[arg-type]
-            self.world_to_fixed_translation_m,  # type: ignore[arg-type]
+            np.array(self.world_to_fixed_rotation),
+            np.array(self.world_to_fixed_translation_m),
             self.units_to_m,
-            self.body_in_mobile_rotation,  # type: ignore[arg-type]
-            self.pivot_to_om_m,  # type: ignore[arg-type]
+            np.array(self.body_in_mobile_rotation),
+            np.array(self.pivot_to_om_m),
         )
         object.__setattr__(self, "transform", transform)
 
@@ -428,7 +427,7 @@ class NatNetClient:
         sel = selectors.DefaultSelector()
         for s in (self._cmd, self._data):
             assert s is not None
-            sel.register(s, selectors.EVENT_READ)
+            sel.register(s, selectors.EVENT_READ, s)  # the socket as the key's data: _drain takes a socket
         next_connect = next_keepalive = time.monotonic()
         try:
             while not self._stop.is_set():
@@ -446,7 +445,7 @@ class NatNetClient:
                 if not c.use_multicast:
                     deadline = min(deadline, next_keepalive)
                 for key, _ in sel.select(max(0.0, deadline - now)):
-                    self._drain(key.fileobj)  # type: ignore[arg-type]
+                    self._drain(key.data)
         finally:
             sel.close()
 

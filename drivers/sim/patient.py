@@ -24,6 +24,10 @@ Vec4 = tuple[float, float, float, float]
 DOF_NAMES = ("xm", "zm", "theta", "psi")
 
 
+def _vec4(v: list[float]) -> Vec4:
+    return (v[0], v[1], v[2], v[3])
+
+
 @dataclass(frozen=True)
 class PatientSpec:
     """``script``: (t [s], W (4,)) breakpoints, times increasing; before the first one W is 0."""
@@ -88,12 +92,12 @@ class PatientSpec:
             breakpoints.setdefault(start, [0.0] * 4)
             breakpoints.setdefault(end, [0.0] * 4)
         times = sorted(breakpoints)
-        for dof, peak, start, end in pushes:
+        for axis, peak, start, end in pushes:
             for t in times:
                 frac = min(1.0, max(0.0, (t - start) / (end - start)))
-                breakpoints[t][dof] += frac * peak
-        script = tuple((t, tuple(breakpoints[t])) for t in times)
-        return cls(script=script, stiffness=stiffness, damping=damping)  # type: ignore[arg-type]
+                breakpoints[t][axis] += frac * peak
+        script = tuple((t, _vec4(breakpoints[t])) for t in times)
+        return cls(script=script, stiffness=stiffness, damping=damping)
 
     @classmethod
     def relaxed_leg(cls) -> PatientSpec:
