@@ -2,9 +2,10 @@
 
 ``ok`` = within the actuator ranges and joint limits on every row AND no singular row; a singular row is one
 where Omega_min < 2 deg or |det J_D| < 0.015 (the thresholds of ``SINGULAR_OMEGA_DEG``/``SINGULAR_DET``).
-Poses the robot cannot be assembled in, angles that look like degrees and malformed tables are refused
-(:class:`Invalid`); out-of-limit and singular tables are stored with ``ok`` false and the reasons in
-``problems``.
+Poses the robot cannot be assembled in, angles that look like degrees, malformed tables and tables the robot
+must not be asked to follow (``controlcore.motion_limits``: too fast over 50 ms, a DMP reproduction that
+accelerates too hard, shorter than 1 s, a period no recording has) are refused (:class:`Invalid`); out-of-limit
+and singular tables are stored with ``ok`` false and the reasons in ``problems``.
 """
 
 from __future__ import annotations
@@ -16,8 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from backend.crud.errors import Invalid
+from controlcore import motion_limits
 from controlcore.kinematics import check_pose, det_jd, inverse_kinematics, limit_violations, omega_angles, omega_min
 from controlcore.kinematics import within_limits as kin_within_limits
+from controlcore.motion_limits import CORE_PERIOD_S
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS, TableError, parse_table
 
 Array = NDArray[np.float64]
@@ -66,6 +69,33 @@ def check_assemblable(field: str, y: Array) -> None:
             check_pose(y[r])
         except ValueError as exc:
             raise Invalid(field, f"{field} row {r + 1}: {exc}") from None
+
+
+def check_dt(field: str, dt_s: float) -> bool:
+    """Whether a table at ``dt_s`` is resampled to the core's period; Invalid for a period no recording has."""
+    try:
+        return motion_limits.check_period(dt_s)
+    except motion_limits.MotionLimitError as exc:
+        raise Invalid(field, f"{field}: {exc}") from None
+
+
+def check_motion(field: str, y: Array) -> dict[str, Any]:
+    """Refuse (Invalid naming the row and the figure) a pose table at the core's period that is under 1 s, too
+    fast over 50 ms or whose DMP reproduction accelerates an actuator too hard; else its figures."""
+    try:
+        motion_limits.check_duration(len(y), CORE_PERIOD_S)
+        r = motion_limits.check_motion(y, CORE_PERIOD_S)
+    except motion_limits.MotionLimitError as exc:
+        raise Invalid(field, f"{field} {exc}" if str(exc).startswith("row ") else f"{field}: {exc}") from None
+    return {
+        "peak_speed_50ms": list(r.peak_speed),
+        "peak_accel_m_per_s2": r.peak_accel_m_per_s2,
+        "limits": {
+            "speed": motion_limits.DEFAULT_LIMITS.speeds.tolist(),
+            "window_s": motion_limits.DEFAULT_LIMITS.window_s,
+            "accel_actuator_m_per_s2": motion_limits.DEFAULT_LIMITS.accel_actuator_m_per_s2,
+        },
+    }
 
 
 def _ranges(mask: NDArray[np.bool_]) -> list[list[int]]:

@@ -42,6 +42,7 @@ from controlcore import wire
 from controlcore.controller import Controller, ControllerConfig, Measurement, TickOutput
 from controlcore.interfaces import Robot
 from controlcore.kinematics import evaluate_pose
+from controlcore.motion_limits import check_motion
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS, TableError, parse_table
 from controlcore.safety import SafetyLimits, Watchdog
 from controlcore.sessionlog import SessionLog, check_session_id, log_path, read_log
@@ -595,6 +596,7 @@ class CoreService:
             if force is not None and len(force) != len(profile):
                 raise ValueError(f"force has {len(force)} rows where the profile has {len(profile)}")
             validate_profile(profile, within_limits=True)
+            check_motion(profile, self.cfg.dt_s)
             params = req.get("params") or {}
             if not isinstance(params, dict):
                 raise ValueError("params must be an object of controller settings")

@@ -15,6 +15,7 @@ from sqlalchemy.orm import Session
 from backend import feasibility as feas
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
+from controlcore.motion_limits import CORE_PERIOD_S, resample_to_period
 from db.models import Patient, Profile, User
 
 VERSION_RETRIES = 3
@@ -80,7 +81,9 @@ def duration_s(p: Profile | Row) -> float:
 def tables(
     position_raw: bytes, force_raw: bytes | None, dt_s: float
 ) -> tuple[np.ndarray, np.ndarray | None, dict[str, Any]]:
-    """Parse and check both uploads (raises Invalid naming the field); returns the arrays and the report."""
+    """Parse and check both uploads (raises Invalid naming the field); returns the arrays at the core's period
+    (``controlcore.motion_limits.CORE_PERIOD_S``, resampled from ``dt_s`` if need be) and the report."""
+    resample = feas.check_dt("dt_s", dt_s)
     y = feas.parse("position", position_raw, dt_s)
     feas.check_assemblable("position", y)
     f = None
@@ -88,7 +91,17 @@ def tables(
         f = feas.parse("force", force_raw, dt_s, force=True)
         if len(f) != len(y):
             raise Invalid("force", f"force has {len(f)} rows, position has {len(y)}: they must match")
-    return y, f, feas.feasibility(y, dt_s)
+    notes = []
+    if resample:
+        rows = len(y)
+        y = resample_to_period(y, dt_s)
+        f = None if f is None else resample_to_period(f, dt_s)
+        notes.append(
+            f"resampled from {1e3 * dt_s:g} ms to the core's {1e3 * CORE_PERIOD_S:g} ms per row: "
+            f"{rows} rows became {len(y)}"
+        )
+    motion = feas.check_motion("position", y)
+    return y, f, feas.feasibility(y, CORE_PERIOD_S) | {"motion": motion, "notes": notes}
 
 
 def create_profile(
@@ -111,7 +124,7 @@ def create_profile(
             version=latest + 1,
             patient_id=patient_id,
             rows=len(y),
-            dt_s=dt_s,
+            dt_s=CORE_PERIOD_S,
             position=feas.to_bytes(y),
             force=feas.to_bytes(f) if f is not None else None,
             feasibility=report,

@@ -7,6 +7,20 @@ from datetime import datetime
 from pydantic import BaseModel, ConfigDict, Field
 
 
+class MotionLimitsUsed(BaseModel):
+    speed: list[float] = Field(description="per-DOF speed limits [m/s, m/s, rad/s, rad/s]")
+    window_s: float = Field(description="the window the speeds are judged over [s]")
+    accel_actuator_m_per_s2: float = Field(description="bound on the DMP reproduction's actuator acceleration")
+
+
+class MotionFigures(BaseModel):
+    peak_speed_50ms: list[float] = Field(
+        description="largest speed over a 50 ms window per DOF [m/s, m/s, rad/s, rad/s]"
+    )
+    peak_accel_m_per_s2: float = Field(description="largest actuator acceleration of the joint DMP's reproduction")
+    limits: MotionLimitsUsed
+
+
 class Feasibility(BaseModel):
     ok: bool = Field(description="within_limits and no singular rows")
     within_limits: bool = Field(description="every row inside the actuator ranges and joint limits")
@@ -17,6 +31,10 @@ class Feasibility(BaseModel):
     )
     max_speed: list[float] = Field(description="largest |finite difference| / dt per DOF [m/s, m/s, rad/s, rad/s]")
     problems: list[str]
+    motion: MotionFigures | None = Field(
+        default=None, description="what the table asks of the robot (None for profiles stored before the check)"
+    )
+    notes: list[str] = Field(default=[], description="what the upload did to the table, e.g. resampled to 10 ms")
 
 
 class ProfilePublic(BaseModel):

@@ -214,10 +214,10 @@ def test_ids_and_offsets_beyond_the_databases_integers_are_422_naming_the_field(
 
 def test_profile_list_and_description_say_whether_there_is_a_force_table(therapist):
     """They no longer load the tables: has_force comes from the database."""
-    pose = "0.048800 0.729100 0.072600 -0.024000\n" * 3
+    pose = "0.048800 0.729100 0.072600 -0.024000\n" * 101
     name = unique("force-")
     with_force = therapist.post(
-        "/profiles", data={"name": name}, files={"position": ("p", pose), "force": ("f", "1 2 3 4\n" * 3)}
+        "/profiles", data={"name": name}, files={"position": ("p", pose), "force": ("f", "1 2 3 4\n" * 101)}
     ).json()
     without = therapist.post("/profiles", data={"name": name}, files={"position": ("p", pose)}).json()
     assert (with_force["has_force"], without["has_force"]) == (True, False)

@@ -85,7 +85,7 @@ COL = {c: i for i, c in enumerate(LOG_COLUMNS)}
 
 @pytest.fixture(scope="module")
 def profile(therapist) -> dict:
-    r = therapist.post("/profiles", data={"name": unique("exp-")}, files={"position": ("t1.txt", lab_text(T1[:100]))})
+    r = therapist.post("/profiles", data={"name": unique("exp-")}, files={"position": ("t1.txt", lab_text(T1[:101]))})
     assert r.status_code == 201, r.text
     return r.json()
 

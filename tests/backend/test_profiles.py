@@ -12,6 +12,7 @@ T2 = "ref_cart_TE0_CF1_VFS1.txt"
 T2_FORCE = "ref_Fent_TE0_CF1_VFS1.txt"
 T1 = "ref_cart_TRR15_CF1_VS1.txt"
 POSE = "0.048800 0.729100 0.072600 -0.024000\n"
+LONG = POSE * 101  # the shortest exercise: 1 s at 10 ms per row
 
 
 def upload(
@@ -39,10 +40,15 @@ def test_lab_t2_upload_reports_feasibility(therapist, lab_dir):
     assert (p["rows"], p["dt_s"], p["version"], p["has_force"]) == (8001, 0.01, 1, False)
     assert p["duration_s"] == pytest.approx(80.0)
     f = p["feasibility"]
-    assert set(f) == {"ok", "within_limits", "omega_min_deg", "det_jd_min", "singular_rows", "max_speed", "problems"}
+    assert set(f) == {
+        "ok", "within_limits", "omega_min_deg", "det_jd_min", "singular_rows", "max_speed", "problems", "motion",
+        "notes",
+    }  # fmt: skip
     assert f["ok"] is True and f["within_limits"] is True and f["singular_rows"] == [] and f["problems"] == []
     assert f["omega_min_deg"] > 2.0 and f["det_jd_min"] > 0.015
     assert f["max_speed"] == [0.0, 0.0, 0.0, 0.0]  # a static pose
+    assert f["motion"]["peak_speed_50ms"] == [0.0] * 4 and f["motion"]["peak_accel_m_per_s2"] == 0.0
+    assert f["notes"] == []
 
 
 def test_lab_t2_with_its_force_table(therapist, viewer, lab_dir):
@@ -73,33 +79,37 @@ def test_lab_t1_has_a_singular_stretch_so_ok_is_false(therapist, viewer, lab_dir
 
 
 def test_outside_the_limits_is_stored_with_ok_false(therapist):
-    r = upload(therapist, "0.0388 0.4 0.11 0.06\n" * 3)
+    r = upload(therapist, "0.0388 0.4 0.11 0.06\n" * 101)
     assert r.status_code == 201, r.text
     f = r.json()["feasibility"]
     assert f["ok"] is False and f["within_limits"] is False
-    assert f["problems"][0].startswith("3 row(s) outside the limits, first row 1: q13")
+    assert f["problems"][0].startswith("101 row(s) outside the limits, first row 1: q13")
 
 
-def test_csv_with_a_header_and_time_column(therapist):
+def test_csv_with_a_header_and_time_column_at_another_period_is_resampled_and_says_so(therapist, viewer):
     csv = "t,xm,zm,theta,psi\n" + "".join(
-        f"{k * 0.02:.2f},0.0488,0.7291,0.0726,{-0.024 + k * 1e-4}\n" for k in range(5)
+        f"{k * 0.02:.2f},0.0488,0.7291,0.0726,{-0.024 + k * 1e-4}\n" for k in range(51)
     )
     r = upload(therapist, csv, dt_s=0.02)
     assert r.status_code == 201, r.text
-    assert r.json()["rows"] == 5 and r.json()["duration_s"] == pytest.approx(0.08)
-    assert r.json()["feasibility"]["max_speed"][3] == pytest.approx(0.005)
+    p = r.json()
+    assert (p["rows"], p["dt_s"]) == (101, 0.01) and p["duration_s"] == pytest.approx(1.0)
+    assert p["feasibility"]["notes"] == ["resampled from 20 ms to the core's 10 ms per row: 51 rows became 101"]
+    assert p["feasibility"]["max_speed"][3] == pytest.approx(0.005)
+    rows = viewer.get(f"/profiles/{p['id']}/table").json()["rows"]
+    assert rows[1][3] == pytest.approx(-0.024 + 0.5e-4) and rows[-1][3] == pytest.approx(-0.024 + 50e-4)
 
 
 def test_same_name_makes_the_next_version_and_list_filters_by_name(therapist, viewer):
     name = unique("same-")
-    versions = [upload(therapist, POSE * 2, name=name).json()["version"] for _ in range(3)]
+    versions = [upload(therapist, LONG, name=name).json()["version"] for _ in range(3)]
     assert versions == [1, 2, 3]
     listed = viewer.get("/profiles", params={"name": name}).json()
     assert listed["count"] == 3 and [p["version"] for p in listed["data"]] == [1, 2, 3]
 
 
 def test_profiles_are_immutable(therapist, admin):
-    pid = upload(therapist, POSE).json()["id"]
+    pid = upload(therapist, LONG).json()["id"]
     for method in ("PATCH", "PUT", "DELETE"):
         assert therapist.request(method, f"/profiles/{pid}", json={"rows": 1}).status_code == 405
 
@@ -107,14 +117,22 @@ def test_profiles_are_immutable(therapist, admin):
 def test_a_description_read_again_or_listed_is_the_upload_s_and_new_versions_are_listed(therapist, viewer):
     # descriptions are cached once read (backend.profile_cache): what is served again must be what was stored
     name = unique("cache-")
-    first = upload(therapist, POSE * 2, name=name).json()
+    first = upload(therapist, LONG, name=name).json()
     for _ in range(2):
         assert viewer.get(f"/profiles/{first['id']}").json() == first
         assert viewer.get("/profiles", params={"name": name}).json() == {"data": [first], "count": 1}
-    second = upload(therapist, POSE * 3, name=name).json()
+    second = upload(therapist, LONG + POSE, name=name).json()
     assert viewer.get("/profiles", params={"name": name}).json() == {"data": [first, second], "count": 2}
     assert viewer.get(f"/profiles/{second['id']}").json() == second
     assert viewer.get(f"/profiles/{second['id'] + 1000}").status_code == 404
+
+
+JUMP_MESSAGE = "position row 151: xm moves at 4000.0 mm/s over 50 ms (rows 146-151), above its limit of 50.0 mm/s"
+
+
+def jump_table() -> str:
+    """3 s at T2's pose with a 20 cm jump in xm between rows 150 and 151 (every row within the robot's limits)."""
+    return POSE * 150 + "0.248800 0.729100 0.072600 -0.024000\n" * 151
 
 
 def _bad_inputs(lab_dir) -> list[tuple[dict, int, str, str]]:
@@ -158,6 +176,10 @@ def _bad_inputs(lab_dir) -> list[tuple[dict, int, str, str]]:
         ({"position": POSE, "name": " x"}, 422, "name", "name: String should match pattern"),
         ({"position": POSE, "patient_id": 424242}, 422, "patient_id", "patient_id: no patient 424242"),
         ({"position": t2 + "0.0488 0.7291 0.0726\n"}, 422, "position", "position row 8002 has 3 columns"),
+        ({"position": POSE * 100}, 422, "position", "position: the table lasts 0.99 s (100 rows at 10 ms)"),
+        ({"position": LONG, "dt_s": 1e-300}, 422, "dt_s", "dt_s: dt_s 1e-300 s is not a usable period"),
+        ({"position": LONG, "dt_s": 0.5}, 422, "dt_s", "dt_s: dt_s 0.5 s is not a usable period"),
+        ({"position": jump_table()}, 422, "position", JUMP_MESSAGE),
     ]
 
 
@@ -178,26 +200,46 @@ def test_every_bad_input_is_refused_naming_the_field_and_nothing_is_written(ther
 
 def test_profile_for_a_patient_and_filter(therapist, viewer):
     patient = new_patient(therapist)
-    r = upload(therapist, POSE, patient_id=patient["id"])
+    r = upload(therapist, LONG, patient_id=patient["id"])
     assert r.status_code == 201 and r.json()["patient_id"] == patient["id"]
     listed = viewer.get("/profiles", params={"patient_id": patient["id"]}).json()
     assert [p["id"] for p in listed["data"]] == [r.json()["id"]]
 
 
 def test_upload_is_audited(therapist, admin):
-    pid = upload(therapist, POSE * 2, name=unique("aud-")).json()["id"]
+    pid = upload(therapist, LONG, name=unique("aud-")).json()["id"]
     entries = admin.get("/audit", params={"entity": "profile", "entity_id": pid}).json()["data"]
     assert len(entries) == 1 and entries[0]["action"] == "create"
-    assert entries[0]["after"]["rows"] == 2 and entries[0]["after"]["version"] == 1
+    assert entries[0]["after"]["rows"] == 101 and entries[0]["after"]["version"] == 1
 
 
 def test_roles_and_not_found(server, therapist, viewer):
     assert upload(viewer, POSE).status_code == 403
     assert httpx.post(f"{server.url}/api/v1/profiles", data={"name": "x"}).status_code == 401
     assert viewer.get("/profiles/999999").json()["detail"] == "profile 999999: not found"
-    pid = upload(therapist, POSE).json()["id"]
+    pid = upload(therapist, LONG).json()["id"]
     assert viewer.get(f"/profiles/{pid}").json()["feasibility"]["ok"] is True
     r = viewer.get(f"/profiles/{pid}/table", params={"kind": "force"})
     assert r.status_code == 404 and r.json()["detail"] == f"force table of profile {pid}: not found"
     r = viewer.get(f"/profiles/{pid}/table", params={"kind": "speed"})
     assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith("kind:")
+
+
+def test_a_20_cm_jump_or_a_period_of_1e_300_s_is_refused_at_upload_and_nothing_is_stored(therapist, admin):
+    """The table of the safe-session issue: both were stored before, and the jump one was run."""
+    before = counts(admin)
+    r = upload(therapist, jump_table())
+    assert r.status_code == 422
+    assert r.json()["detail"] == [{"loc": ["body", "position"], "msg": JUMP_MESSAGE, "type": "value_error"}]
+    r = upload(therapist, LONG, dt_s=1e-300)
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "dt_s"]
+    assert "1e-300 s is not a usable period: the core runs one row every 10 ms" in r.json()["detail"][0]["msg"]
+    assert counts(admin) == before
+
+
+def test_the_lab_s_t1_passes_the_motion_limits_with_its_figures(therapist, lab_dir):
+    m = upload(therapist, (lab_dir / T1).read_bytes()).json()["feasibility"]["motion"]
+    assert m["peak_speed_50ms"][:2] == pytest.approx([0.0199, 0.02], abs=1e-4)  # m/s, against 0.05
+    assert 0.05 < m["peak_accel_m_per_s2"] < 0.08  # against 2 m/s²
+    assert m["limits"] == {"speed": pytest.approx([0.05, 0.05, 0.349066, 0.349066]), "window_s": 0.05,
+                           "accel_actuator_m_per_s2": 2.0}  # fmt: skip

@@ -161,7 +161,9 @@ def test_archived_patient_foreign_profile_and_infeasible_profile_are_refused(the
     )
     owner, other = new_patient(therapist), new_patient(therapist)
     own = therapist.post(
-        "/profiles", data={"name": unique("own-"), "patient_id": str(owner["id"])}, files={"position": ("p", POSE)}
+        "/profiles",
+        data={"name": unique("own-"), "patient_id": str(owner["id"])},
+        files={"position": ("p", POSE * 101)},
     ).json()
     r = book(therapist, other, own, future())
     assert (
@@ -170,7 +172,7 @@ def test_archived_patient_foreign_profile_and_infeasible_profile_are_refused(the
     )
     assert book(therapist, owner, own, future()).status_code == 201
     bad = therapist.post(
-        "/profiles", data={"name": unique("far-")}, files={"position": ("p", "0.0388 0.4 0.11 0.06\n")}
+        "/profiles", data={"name": unique("far-")}, files={"position": ("p", "0.0388 0.4 0.11 0.06\n" * 101)}
     ).json()
     r = book(therapist, owner, bad, future())
     assert r.status_code == 422 and r.json()["detail"][0]["msg"].startswith(

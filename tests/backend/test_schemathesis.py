@@ -91,7 +91,7 @@ def accounts(server, admin, server_db) -> Iterator[Accounts]:
     assert spare.status_code == 201, spare.text
     with client_for(server, name, "secret-pass") as therapist:
         patient = new_patient(therapist)
-        profile = therapist.post("/profiles", data={"name": unique("fuzz-")}, files={"position": ("p", POSE * 11)})
+        profile = therapist.post("/profiles", data={"name": unique("fuzz-")}, files={"position": ("p", POSE * 101)})
         assert profile.status_code == 201, profile.text
         body = {
             "patient_id": patient["id"],
