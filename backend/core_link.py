@@ -10,6 +10,7 @@ it) raises ``CoreUnreachable``; a reply that is not a schema-1 message raises ``
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import math
@@ -137,6 +138,51 @@ class CoreLink:
             raise ValueError(f"unknown command {verb!r}")
         body = None if payload is None else wire.encode({"v": wire.SCHEMA_VERSION, **payload})
         return self._get(robot, f"{wire.keys(robot)['cmd']}/{verb}", body, timeout)
+
+    async def command_async(
+        self, robot: str, verb: str, payload: dict | None = None, timeout: float = COMMAND_TIMEOUT_S
+    ) -> dict:
+        """``command`` without a thread: the query goes out on Zenoh's real-time priority, express (not batched
+        behind the state stream), and its reply, delivered by Zenoh's own callback thread, resolves a future of
+        the running event loop. Nothing of the API's thread pools is used, so a saturated pool cannot delay it."""
+        if verb not in wire.COMMANDS:
+            raise ValueError(f"unknown command {verb!r}")
+        z = self._z
+        if z is None:
+            raise CoreUnreachable(robot, " (no Zenoh session)")
+        loop = asyncio.get_running_loop()
+        answer: asyncio.Future[bytes | None] = loop.create_future()
+
+        def settle(value: bytes | None) -> None:
+            if not answer.done():
+                answer.set_result(value)
+
+        def from_zenoh(value: bytes | None) -> None:
+            try:
+                loop.call_soon_threadsafe(settle, value)
+            except RuntimeError:  # the loop has closed (the API is shutting down): nobody waits any more
+                pass
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                from_zenoh(reply.ok.payload.to_bytes())
+
+        def on_end() -> None:  # every reply in, or the timeout: a query nobody answered settles with None
+            from_zenoh(None)
+
+        body = None if payload is None else wire.encode({"v": wire.SCHEMA_VERSION, **payload})
+        z.get(
+            f"{wire.keys(robot)['cmd']}/{verb}",
+            zenoh.handlers.Callback(on_reply, on_end),
+            payload=body,
+            timeout=timeout,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
+        raw = await answer
+        if raw is None:
+            raise CoreUnreachable(robot)
+        return wire.decode(raw)
 
     def fetch_log_page(self, robot: str, session_key: str, start: int, timeout: float = LOG_TIMEOUT_S) -> dict:
         """One page of the session log from tick ``start``: ``{ok, columns, rows, start, next, complete, meta}``."""

@@ -97,18 +97,37 @@ def _look_up(make_session: sessionmaker[Session], cache: TokenCache, digest: str
     return principal
 
 
-async def get_current_user(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Principal:
-    """The active account holding this unexpired token: from the token cache (no database call, no thread)
-    or else looked up in the thread pool."""
+async def _principal(
+    request: Request,
+    token: str | None,
+    run: Callable[..., Awaitable[Principal | None]],
+    make_session: sessionmaker[Session],
+) -> Principal:
     if not token:
         raise _unauthorized("not authenticated: send Authorization: Bearer <token> (from POST /api/v1/auth/login)")
     cache: TokenCache = request.app.state.token_cache
     digest = security.token_digest(token)
     user = cache.get(digest)
     if user is None:
-        user = await anyio.to_thread.run_sync(_look_up, request.app.state.sessionmaker, cache, digest)
+        user = await run(_look_up, make_session, cache, digest)
     if user is None:
         raise _unauthorized("token: invalid or expired, log in again")
+    return user
+
+
+async def get_current_user(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Principal:
+    """The active account holding this unexpired token: from the token cache (no database call, no thread)
+    or else looked up in the thread pool."""
+    return await _principal(request, token, anyio.to_thread.run_sync, request.app.state.sessionmaker)
+
+
+async def command_therapist(request: Request, token: Annotated[str | None, Depends(_bearer)]) -> Principal:
+    """A therapist, for the session commands: a token not in the cache is looked up on the command path's own
+    threads (``backend.command_path``), never behind the thread pool's queue."""
+    path = request.app.state.command_path
+    user = await _principal(request, token, path.run, path.sessionmaker)
+    if user.role != "therapist":
+        raise HTTPException(status.HTTP_403_FORBIDDEN, f"role {user.role!r} may not do this (needs therapist)")
     return user
 
 
@@ -130,4 +149,5 @@ def require_role(*roles: str) -> Callable[[Principal], Awaitable[Principal]]:
 
 AdminUser = Annotated[Principal, Depends(require_role("admin"))]
 TherapistUser = Annotated[Principal, Depends(require_role("therapist"))]
+CommandTherapist = Annotated[Principal, Depends(command_therapist)]
 ReaderUser = Annotated[Principal, Depends(require_role("admin", "therapist", "viewer"))]

@@ -121,6 +121,20 @@ def hdf5_bytes(meta: dict[str, Any], record: records.Record) -> bytes:
     return buf.getvalue()
 
 
+def render(db: DbSession, session_id: int, fmt: str) -> bytes:
+    """The session ``session_id`` as ``fmt``: csv, json, hdf5 or report (404 for an unknown session)."""
+    lines = records.stored_lines(db, session_id)
+    if fmt == "csv":
+        return csv_bytes(lines)  # the stored text as it is: nothing to parse
+    meta = metadata(db, session_id)
+    if fmt == "json":
+        return json_bytes(meta, lines)
+    if fmt == "hdf5":
+        return hdf5_bytes(meta, records.parse(session_id, meta["outcome"], lines))
+    record = records.parse(session_id, meta["outcome"], lines, records.ANALYSIS)
+    return report_html(meta, record, records.summary(record))
+
+
 # ---------------------------------------------------------------- report
 def _svg(fig: Any) -> str:
     import matplotlib

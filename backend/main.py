@@ -11,12 +11,14 @@ from fastapi import FastAPI
 from backend import errors
 from backend.api.main import api_routers
 from backend.api.routes import health
+from backend.command_path import CommandPath
 from backend.config import Settings
 from backend.core_link import CoreLink
 from backend.ingest import Ingestor
 from backend.migrate import upgrade_to_head
 from backend.profile_cache import ProfileCache
 from backend.rehearsal import Rehearsals
+from backend.render_pool import RenderPool
 from backend.token_cache import TokenCache
 from db.engine import make_engine, make_sessionmaker
 from web import dashboard
@@ -32,8 +34,10 @@ READ_THREADS = 4
 ``API_THREADS``'s. Under the GIL, threads
 that all want it spend more CPU handing it over than running: with 50 clients saturating the API on
 SQLite, 20 threads in reads cost 8.5 ms of CPU per request against 4.2 ms for 4 (and 3.7 for 2), and
-served half the requests. The other blocking work (writes, exports, commands to a core) keeps all of
-``API_THREADS``, so slow exports or an unanswered core never hold up the reads, nor do they an e-stop."""
+served half the requests. The other blocking work (writes, starting a session on a core) keeps all of
+``API_THREADS``, so slow writes or an unanswered core never hold up the reads. The session commands have a
+path of their own (``backend.command_path``) and the exports, summaries and series their own processes
+(``backend.render_pool``)."""
 DB_POOL_OVERFLOW = 10
 """Connections beyond ``API_THREADS``, for the reads (``READ_THREADS``) and what runs outside the thread
 pool (the ingestor, a session closed after its request): at most 30 connections to PostgreSQL."""
@@ -54,6 +58,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessionmaker = make_sessionmaker(engine)
         link = app.state.core_link = CoreLink(settings)
         await anyio.to_thread.run_sync(link.open)
+        app.state.command_path = CommandPath(settings.database_url)
+        app.state.render_pool = RenderPool(settings.database_url)
         ingestor = Ingestor(app.state.sessionmaker, link)
         ingestor.start()  # resumes every incomplete session
         app.state.rehearsals = Rehearsals()
@@ -63,6 +69,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.state.rehearsals.close()
             await anyio.to_thread.run_sync(ingestor.stop)
             await anyio.to_thread.run_sync(link.close)
+            app.state.command_path.close()
+            await anyio.to_thread.run_sync(app.state.render_pool.close)
             engine.dispose()
 
     app = FastAPI(title="genu clinic service", version="0.1.0", lifespan=lifespan)

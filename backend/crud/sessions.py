@@ -109,26 +109,20 @@ def start_session(db: DbSession, link: CoreLink, actor: User, schedule_id: int) 
     return s
 
 
-def forward(db: DbSession, link: CoreLink, actor: User, session_id: int, verb: str) -> tuple[Session, dict]:
-    """Forward pause/resume/stop/estop to the session's robot; e-stop goes out before any check."""
+def command_target(db: DbSession, session_id: int) -> Session:
+    """The session a command is for (404 if none); the command path keeps its robot and key, which never change."""
+    return get_session(db, session_id)
+
+
+def record_command(db: DbSession, actor: User, session_id: int, verb: str, state: str) -> Session:
+    """After the core has obeyed ``verb``: the session's state (while it has no outcome) and the audit row."""
     s = get_session(db, session_id)
-    if verb == "estop":
-        r = link.command(s.robot, verb)
-    else:
-        if s.outcome is not None:
-            raise Conflict("session", f"session {s.id} has ended ({s.outcome})")
-        st = link.command(s.robot, "status")
-        if st.get("session") != s.session_key:
-            raise CoreRefused(f"robot {s.robot!r} is on session {st.get('session')!r}, not {s.session_key!r}")
-        r = link.command(s.robot, verb)
-    if not r.get("ok"):
-        raise CoreRefused(f"robot {s.robot!r} refused {verb}: {r.get('reason')}")
     if s.outcome is None:
-        db.execute(update(Session).where(Session.id == s.id).values(state=r["state"]))
-    audit.record(db, actor, verb, "session", s.id, None, {"state": r["state"]})
+        db.execute(update(Session).where(Session.id == s.id).values(state=state))
+    audit.record(db, actor, verb, "session", s.id, None, {"state": state})
     db.commit()
     db.refresh(s)
-    return s, r
+    return s
 
 
 def ticks(db: DbSession, session_id: int, start: int, limit: int) -> list[str]:

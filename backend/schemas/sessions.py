@@ -39,7 +39,12 @@ class SessionsPublic(BaseModel):
 
 class CommandReply(BaseModel):
     session: SessionPublic
-    reply: dict
+    reply: dict = Field(description="the core's reply: ok, state, reason")
+    recorded: bool = Field(
+        default=True,
+        description="whether the command is in the database yet (the core obeys first; a slow database is not "
+        "waited for, and ``session`` is then the last one known with the core's state)",
+    )
 
 
 class TicksPublic(BaseModel):

@@ -247,16 +247,16 @@ def test_pause_resume_estop_are_forwarded_within_100_ms_and_refusals_are_409(sta
 
 
 def test_speed_scale_plays_the_profile_resampled_in_time(stack):
-    sched = stack.schedule(T1[0:100], params={"gain_adm": [0.01] * 4, "speed_scale": 0.5})
-    assert sched["duration_s"] == pytest.approx(1.98)  # 99 steps at half speed: 198 steps of 0.01 s
+    sched = stack.schedule(T1[0:101], params={"gain_adm": [0.01] * 4, "speed_scale": 0.5})
+    assert sched["duration_s"] == pytest.approx(2.0)  # 100 steps at half speed: 200 steps of 0.01 s
     r = stack.therapist.post("/sessions", json={"schedule_id": sched["id"]})
     assert r.status_code == 201, r.text
     done = stack.wait_session(r.json()["id"], lambda x: x["outcome"] is not None)
-    assert done["outcome"] == "finished" and done["ticks_stored"] == 198, done  # one tick per 0.01 s step
+    assert done["outcome"] == "finished" and done["ticks_stored"] == 200, done  # one tick per 0.01 s step
 
 
 def test_a_robot_without_a_core_is_503_naming_it(stack):
-    sched = stack.schedule(T1[0:100], robot="ghostbot")
+    sched = stack.schedule(T1[0:101], robot="ghostbot")
     t0 = time.perf_counter()
     r = stack.therapist.post("/sessions", json={"schedule_id": sched["id"]})
     assert r.status_code == 503 and "ghostbot" in r.json()["detail"], r.text

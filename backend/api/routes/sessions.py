@@ -9,11 +9,9 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Query, Request, Response, status
 from pydantic import TypeAdapter
 from sqlalchemy import Connection
-from sqlalchemy.orm import Session as DbSession
 
-from backend import exports, records
 from backend.crud import sessions as crud
-from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
+from backend.deps import CommandTherapist, ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.schemas.common import DB_INT_MAX, Id
 from backend.schemas.sessions import (
     CommandReply,
@@ -88,58 +86,44 @@ EXPORTS = {
 """format -> (file extension, media type)."""
 
 
-def _render(db: DbSession, session_id: Id, fmt: str) -> bytes:
-    lines = records.stored_lines(db, session_id)
-    if fmt == "csv":
-        return exports.csv_bytes(lines)  # the stored text as it is: nothing to parse
-    meta = exports.metadata(db, session_id)
-    if fmt == "json":
-        return exports.json_bytes(meta, lines)
-    if fmt == "hdf5":
-        return exports.hdf5_bytes(meta, records.parse(session_id, meta["outcome"], lines))
-    record = records.parse(session_id, meta["outcome"], lines, records.ANALYSIS)
-    return exports.report_html(meta, record, records.summary(record))
-
-
-# The routes below parse and plot thousands of ticks: plain ``def`` so FastAPI runs them in its thread pool,
-# off the event loop.
+# The routes below parse and plot thousands of ticks: in the render processes (``backend.render_pool``), so that
+# neither the event loop nor the API's threads spend their CPU on it.
 @router.get("/{session_id}/export")
-def export_session(
-    db: SessionDep,
+async def export_session(
+    request: Request,
     _: ReaderUser,
     session_id: Id,
     fmt: Annotated[Literal["csv", "json", "hdf5", "report"], Query(alias="format")],
 ) -> Response:
     """The session as a file (attachment ``genu-session-<id>.<csv|json|h5|html>``): CSV of LOG_COLUMNS,
     JSON ``{"session", "columns", "rows"}``, HDF5 (a dataset per quantity with ``units``) or an HTML report."""
-    content = _render(db, session_id, fmt)
+    content = await request.app.state.render_pool.run(session_id, "export", fmt)
     ext, media_type = EXPORTS[fmt]
     disposition = f'attachment; filename="genu-session-{session_id}.{ext}"'
     return Response(content, media_type=media_type, headers={"Content-Disposition": disposition})
 
 
 @router.get("/{session_id}/summary")
-def get_summary(db: SessionDep, _: ReaderUser, session_id: Id) -> SessionSummary:
-    return SessionSummary(**records.summary(records.load(db, session_id, records.ANALYSIS)))
+async def get_summary(request: Request, _: ReaderUser, session_id: Id) -> SessionSummary:
+    return SessionSummary(**await request.app.state.render_pool.run(session_id, "summary", None))
 
 
 @router.get("/{session_id}/series")
-def get_series(
-    db: SessionDep,
+async def get_series(
+    request: Request,
     _: ReaderUser,
     session_id: Id,
     points: Annotated[int, Query(ge=10, le=20_000, description="most samples returned")] = 2000,
 ) -> SessionSeries:
-    return SessionSeries(**records.series(records.load(db, session_id, records.ANALYSIS), points))
+    return SessionSeries(**await request.app.state.render_pool.run(session_id, "series", points))
 
 
 @router.post("/{session_id}/{verb}")
-def command(
+async def command(
     request: Request,
-    db: SessionDep,
-    user: TherapistUser,
+    user: CommandTherapist,
     session_id: Id,
     verb: Literal["pause", "resume", "stop", "estop"],
 ) -> CommandReply:
-    s, reply = crud.forward(db, request.app.state.core_link, user, session_id, verb)
-    return CommandReply(session=SessionPublic.model_validate(s), reply=reply)
+    """On the command path (``backend.command_path``): no read, export, report or live stream delays it."""
+    return await request.app.state.command_path.forward(request.app.state.core_link, user, session_id, verb)
