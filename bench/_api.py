@@ -27,14 +27,19 @@ def free_port() -> int:
 
 
 @contextmanager
-def running_api(database_url: str, data_dir: str | None = None) -> Iterator[tuple[str, int]]:
+def running_api(
+    database_url: str, data_dir: str | None = None, core: tuple[str, str] | None = None
+) -> Iterator[tuple[str, int]]:
     """Migrate ``database_url`` (by creating the account), start ``genu api`` on it and yield its base URL and
-    pid; no core is reachable (its Zenoh endpoint is a free port): the benchmarks need none."""
+    pid; ``core`` is (the robot, its core's Zenoh endpoint), else no core is reachable (the endpoint is a free
+    port)."""
     genu = str(Path(sys.executable).with_name("genu"))
     env = {k: v for k, v in os.environ.items() if not k.startswith("GENU_")} | {
         "GENU_DATABASE_URL": database_url,
-        "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}",
+        "GENU_ZENOH_CONNECT": f"tcp/127.0.0.1:{free_port()}" if core is None else core[1],
     }
+    if core is not None:
+        env["GENU_ROBOT"] = core[0]
     if data_dir is not None:
         env["XDG_DATA_HOME"] = data_dir
     subprocess.run(
