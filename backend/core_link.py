@@ -16,6 +16,7 @@ import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -28,6 +29,7 @@ COMMAND_TIMEOUT_S = 5.0  # load checks the profile and fits the DMP before it re
 STATUS_TIMEOUT_S = 0.5  # /healthz
 OPEN_RETRY_S = 2.0
 LOG_TIMEOUT_S = 5.0
+ALIVE_KEYS = "genu/*/alive"  # every core's liveliness token (controlcore.wire.keys)
 
 
 class CoreUnreachable(Exception):
@@ -70,6 +72,8 @@ class CoreLink:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self._z: zenoh.Session | None = None
+        self._alive_sub: zenoh.Subscriber | None = None
+        self._lost_handlers: list[Callable[[str], None]] = []
         self._live: dict[str, tuple[LiveState, zenoh.Subscriber]] = {}
         self._live_lock = threading.Lock()
         self._closed = threading.Event()
@@ -92,9 +96,24 @@ class CoreLink:
                 z.close()
                 return True
             self._z = z
+        # a core's token vanishes when its process ends (the link drops at once: 20 ms after a SIGKILL on
+        # loopback) or, if its host or the network goes silent, when the Zenoh lease runs out. With history:
+        # a client is told of a token declared before it subscribed only so, and then of its end too.
+        self._alive_sub = z.liveliness().declare_subscriber(ALIVE_KEYS, self._on_alive, history=True)
         for robot in self.settings.robot_ids:  # so the first page load already has a state to show
             self.live(robot)
         return True
+
+    def on_core_lost(self, handler: Callable[[str], None]) -> None:
+        """Call ``handler(robot)`` (on a Zenoh thread: it must not block) when a core's liveliness token vanishes."""
+        self._lost_handlers.append(handler)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            robot = str(sample.key_expr).split("/")[1]
+            log.warning("the core of robot %r is gone (its liveliness token vanished)", robot)
+            for handler in self._lost_handlers:
+                handler(robot)
 
     def _retry_open(self) -> None:
         while not self._closed.wait(OPEN_RETRY_S):
@@ -108,6 +127,9 @@ class CoreLink:
             for _, sub in self._live.values():
                 sub.undeclare()
             self._live.clear()
+            if self._alive_sub is not None:
+                self._alive_sub.undeclare()
+                self._alive_sub = None
         if self._z is not None:
             self._z.close()
             self._z = None

@@ -9,7 +9,7 @@ from typing import Any
 from sqlalchemy import Connection, select, update
 from sqlalchemy.orm import Session as DbSession
 
-from backend.core_link import CoreLink
+from backend.core_link import CoreLink, CoreUnreachable
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, NotFound
 from backend.crud.profiles import table
@@ -138,8 +138,27 @@ def ticks(db: DbSession, session_id: int, start: int, limit: int) -> list[str]:
 
 # ---------------------------------------------------------------- ingestion
 def incomplete(db: DbSession) -> list[tuple[int, str, str]]:
-    rows = db.execute(select(Session.id, Session.robot, Session.session_key).where(Session.outcome.is_(None)))
+    """Sessions whose log is still to be stored: running ones, and interrupted ones whose core has not been
+    heard from since (``interrupt``)."""
+    pending = Session.outcome.is_(None) | ((Session.outcome == INTERRUPTED) & Session.record_complete.is_(None))
+    rows = db.execute(select(Session.id, Session.robot, Session.session_key).where(pending))
     return [tuple(r) for r in rows]
+
+
+INTERRUPTED = "interrupted"
+
+
+def interrupt(db: DbSession, robot: str, reason: str) -> list[int]:
+    """The robot's core is gone: each of its sessions without an outcome becomes ``interrupted`` with the
+    reason, its record still pending (``record_complete`` null) until the core is heard from again; the
+    ingestion then stores the rest of the core's log and takes the log's word for the outcome."""
+    rows = list(db.scalars(select(Session).where(Session.robot == robot, Session.outcome.is_(None))))
+    for s in rows:
+        s.state = s.outcome = INTERRUPTED
+        s.record_note = reason
+        s.ended_at = utcnow()
+    db.commit()
+    return [s.id for s in rows]
 
 
 def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = None) -> bool:
@@ -163,7 +182,7 @@ def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = 
             stored += 1
             last_state = line.split(",", 3)[2]
         s.ticks_stored = stored
-        if last_state is not None:
+        if last_state is not None and s.outcome is None:
             s.state = last_state
         more = page.get("next") is not None
         if page.get("complete") and stored >= int(page.get("start", 0)) + (len(text.split("\n")) if text else 0):
@@ -175,6 +194,8 @@ def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = 
             if final is not None:
                 last_state = final.get("state") or last_state
                 s.fault = final.get("fault")
+            if s.outcome == INTERRUPTED:  # the core came back: its closed log says how the session ended
+                s.record_note = None
             s.state = s.outcome = last_state
             s.ended_at = utcnow()
             s.record_complete = True
@@ -196,22 +217,31 @@ def ingest_once(sessionmaker: Any, link: CoreLink, lost_since: dict[int, float] 
     with sessionmaker() as db:
         todo = incomplete(db)
     for session_id, robot, key in todo:
-        for _ in range(1000):  # pages of 10,000 rows
-            with sessionmaker() as db:
-                stored = get_session(db, session_id).ticks_stored
-                page = link.fetch_log_page(robot, key, stored)
-                if page.get("ok"):
-                    final = None
-                    if page.get("complete"):  # the log is closed: the core's state is the session's outcome
-                        st = link.command(robot, "status", timeout=1.0)
-                        final = st if st.get("session") == key else None
-                    if store_page(db, session_id, page, final):
-                        continue
-                    if page.get("complete"):
-                        lost_since.pop(session_id, None)
-                        break
-                _check_lost(db, link, session_id, robot, key, page, lost_since)
-            break
+        try:
+            _ingest_session(sessionmaker, link, session_id, robot, key, lost_since)
+        except CoreUnreachable:  # that core is gone (an interrupted session waits for it): the others go on
+            continue
+
+
+def _ingest_session(
+    sessionmaker: Any, link: CoreLink, session_id: int, robot: str, key: str, lost_since: dict[int, float]
+) -> None:
+    for _ in range(1000):  # pages of 10,000 rows
+        with sessionmaker() as db:
+            stored = get_session(db, session_id).ticks_stored
+            page = link.fetch_log_page(robot, key, stored)
+            if page.get("ok"):
+                final = None
+                if page.get("complete"):  # the log is closed: the core's state is the session's outcome
+                    st = link.command(robot, "status", timeout=1.0)
+                    final = st if st.get("session") == key else None
+                if store_page(db, session_id, page, final):
+                    continue
+                if page.get("complete"):
+                    lost_since.pop(session_id, None)
+                    return
+            _check_lost(db, link, session_id, robot, key, page, lost_since)
+        return
 
 
 ENDED = ("finished", "stopped", "faulted")
@@ -225,6 +255,10 @@ def _check_lost(
     on_it = st.get("session") == key
     if on_it and st.get("state") not in ENDED:
         lost_since.pop(session_id, None)  # still running: its log grows
+        s = get_session(db, session_id)
+        if s.outcome == INTERRUPTED:  # only its link was lost, and the core went on: live again
+            s.outcome, s.state, s.record_note, s.ended_at = None, st["state"], None, None
+            db.commit()
         return
     first = lost_since.setdefault(session_id, time.monotonic())
     if time.monotonic() - first < LOST_GRACE_S:
@@ -241,7 +275,7 @@ def _check_lost(
         s.fault = st.get("fault") or s.fault
         s.record_note = f"record incomplete: {where}" + (f": {s.fault}" if s.fault else "")
     else:
-        s.outcome = s.state = "interrupted"
+        s.outcome = s.state = INTERRUPTED
         s.record_note = (
             f"record incomplete: the core of robot {robot!r} is no longer on this session (it restarted or "
             f"moved on); {where}"

@@ -65,9 +65,11 @@ class CoreProcess:
 
 
 class Clinic:
-    def __init__(self, tmp: Path, database_url: str, core: CoreProcess) -> None:
+    def __init__(
+        self, tmp: Path, database_url: str, core: CoreProcess, extra_env: dict[str, str] | None = None
+    ) -> None:
         self.core = core
-        self.backend = Backend(tmp, database_url, core.port)
+        self.backend = Backend(tmp, database_url, core.port, extra_env)
         try:
             self.backend.start()
             create_account(database_url, "thera", "therapist", "secret-pass")
@@ -110,12 +112,13 @@ class Clinic:
         assert r.status_code == 201, r.text
         return r.json()
 
-    def wait_ended(self, sid: int, timeout: float) -> dict:
+    def wait_ended(self, sid: int, timeout: float, field: str = "outcome") -> dict:
+        """The session once ``field`` (outcome, or record_complete: the record settled) is no longer null."""
         deadline = time.monotonic() + timeout
         while True:
             try:
                 s = self.client.get(f"/sessions/{sid}").json()
-                if s.get("outcome") is not None:
+                if s.get(field) is not None:
                     return s
             except httpx.TransportError:
                 pass
@@ -152,7 +155,7 @@ def test_a_core_killed_mid_session_leaves_an_interrupted_record_with_every_flush
     time.sleep(3.0)
     clinic.core.kill()
     clinic.core.start()  # the same robot comes back (a restart policy would do this)
-    done = clinic.wait_ended(s["id"], timeout=30.0)
+    done = clinic.wait_ended(s["id"], timeout=30.0, field="record_complete")
     assert done["outcome"] == "interrupted" and done["record_complete"] is False, done
     assert "no longer on this session" in done["record_note"] and "without its end line" in done["record_note"]
     log = read_log(clinic.core.log_dir / f"{s['session_key']}.csv")

@@ -298,7 +298,8 @@ export async function render(view, page, id) {
       try {
         const fresh = await api.get(`/sessions/${s.id}`);
         if (fresh.outcome !== null) {
-          outcome.textContent = `Outcome: ${fresh.outcome}${fresh.fault ? `, fault: ${fresh.fault}` : ""}.`;
+          const why = fresh.outcome === "interrupted" && fresh.record_note ? ` (${fresh.record_note})` : "";
+          outcome.textContent = `Outcome: ${fresh.outcome}${fresh.fault ? `, fault: ${fresh.fault}` : ""}${why}.`;
           return;
         }
       } catch (exc) {
@@ -310,6 +311,26 @@ export async function render(view, page, id) {
     outcome.textContent = "Its outcome is not stored yet: see the history later.";
   }
   if (ended) markEnded();
+
+  // A core that is gone sends nothing more: the backend marks its session interrupted within 2 s of the
+  // core's liveliness token vanishing. While the stream is silent, ask for the session (one request at a time).
+  let asking = false;
+  async function checkInterrupted() {
+    if (asking || ended) return;
+    asking = true;
+    try {
+      const fresh = await api.get(`/sessions/${s.id}`);
+      if (fresh.outcome === "interrupted" && page.alive) {
+        showState("interrupted", "interrupted: the core is lost");
+        fault.textContent = fresh.record_note || "";
+        markEnded();
+      }
+    } catch {
+      // the stream's own banner says what is wrong
+    } finally {
+      asking = false;
+    }
+  }
 
   async function command(verb) {
     try {
@@ -423,6 +444,7 @@ export async function render(view, page, id) {
     const silent = lastMsgAt && (now - lastMsgAt) / 1000 > SILENT_S;
     rate.textContent = `plots ${fps.toFixed(1)} fps · stream ${mps.toFixed(1)} msg/s${silent ? " · core silent" : ""}`;
     rate.classList.toggle("stale", Boolean(silent));
+    if (silent) checkInterrupted();
   }, 1000);
   page.onLeave(() => clearInterval(rateTimer));
 
