@@ -58,6 +58,10 @@ class LiveState:
         self._payload: bytes | None = None
         self._count = 0
         self._at = -math.inf
+        # for the dashboard's streams (api.routes.robots.live): the latest message as an SSE event, encoded
+        # once for every browser showing it, and each session's planned duration
+        self.event: tuple[int, str] | None = None
+        self.durations: dict[str, float | None] = {}
 
     def receive(self, sample: zenoh.Sample) -> None:
         self._payload = sample.payload.to_bytes()

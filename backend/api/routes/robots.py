@@ -52,7 +52,22 @@ async def live(request: Request, robot: RobotId, token: Annotated[str | None, De
     """The core's state messages (``controlcore.wire.state_message``) plus ``time_left_s``, as SSE."""
     await anyio.to_thread.run_sync(_reader, request, token)
     feed = request.app.state.core_link.live(robot)
-    durations: dict[str, float | None] = {}
+
+    async def encoded(count: int, payload: bytes) -> str:
+        """The message as an SSE event with ``time_left_s``: made by the first stream to see it, shared by all
+        (50 streams each decoding and encoding every message cost the event loop 50 times the work)."""
+        if feed.event is not None and feed.event[0] == count:
+            return feed.event[1]
+        msg = json.loads(payload)
+        key = msg.get("session")
+        if key and key not in feed.durations:
+            feed.durations[key] = await anyio.to_thread.run_sync(_duration_s, request, key)
+        total = feed.durations.get(key) if key else None
+        progress = msg.get("progress") or 0.0
+        msg["time_left_s"] = None if total is None else max(0.0, total * (1.0 - progress))
+        text = f"data: {json.dumps(msg, separators=(',', ':'))}\n\n"
+        feed.event = (count, text)
+        return text
 
     async def events() -> AsyncIterator[str]:
         last = 0
@@ -62,14 +77,7 @@ async def live(request: Request, robot: RobotId, token: Annotated[str | None, De
             payload, count, _ = feed.latest()
             if payload is not None and count != last:
                 last, quiet_s = count, 0.0
-                msg = json.loads(payload)
-                key = msg.get("session")
-                if key and key not in durations:
-                    durations[key] = await anyio.to_thread.run_sync(_duration_s, request, key)
-                total = durations.get(key) if key else None
-                progress = msg.get("progress") or 0.0
-                msg["time_left_s"] = None if total is None else max(0.0, total * (1.0 - progress))
-                yield f"data: {json.dumps(msg, separators=(',', ':'))}\n\n"
+                yield await encoded(count, payload)
             else:
                 quiet_s += period
                 if quiet_s >= KEEPALIVE_S:
