@@ -10,8 +10,9 @@ Each trial starts a session (POST /sessions: T1's first 6 s), lets it run 0.3 s,
   ``stopped`` (its ``sent_ns``, CLOCK_MONOTONIC as the bench's own clock), received over Zenoh here.
 
 The load runs in another process (so the bench's own GIL does not time it): 30 clients each asking for the
-HTML report of a finished session of ``--ticks`` ticks, again as soon as one arrives; or 50 clients each
-holding the dashboard's live stream (SSE, 25 Hz) open and reading it. Goal (the safe-session issue): reply
+HTML report of a finished session of ``--ticks`` ticks, again as soon as one arrives; 50 clients each
+holding the dashboard's live stream (SSE, 25 Hz) open and reading it; or, beyond the issue's three, one
+client keeping the API's rehearsal worker busy (a T1 rehearsal, queue full). Goal (the safe-session issue): reply
 p99 <= 100 ms with the core already stopped; at most 250 ms on this 2-core machine.
 """
 
@@ -40,7 +41,7 @@ from controlcore.profiles import lab_table
 ROBOT = "benchbot"
 GOAL_P99_S = 0.100
 MACHINE_P99_S = 0.250
-LOADS = (("none", 0), ("report exports", 30), ("live streams", 50))
+LOADS = (("none", 0), ("report exports", 30), ("live streams", 50), ("rehearsal", 1))
 
 
 # ---------------------------------------------------------------- the load (a child process)
@@ -79,10 +80,28 @@ async def _streams(base: str, tok: str, n: int, stop_at: float) -> int:
     return events
 
 
+async def _rehearsals(base: str, tok: str, profile_id: int, stop_at: float) -> int:
+    """Keeps the API's rehearsal worker busy (its queue full): counts the rehearsals accepted."""
+    accepted = 0
+    headers = {"Authorization": f"Bearer {tok}"}
+    async with httpx.AsyncClient(base_url=f"{base}/api/v1", headers=headers, timeout=30.0) as c:
+        while time.monotonic() < stop_at:
+            r = await c.post(f"/profiles/{profile_id}/rehearsals", json={"patient": "leg"})
+            if r.status_code == 202:
+                accepted += 1
+            elif r.status_code == 429:
+                await asyncio.sleep(0.5)
+            else:
+                r.raise_for_status()
+    return accepted
+
+
 def load_main(args: argparse.Namespace) -> int:
     stop_at = time.monotonic() + args.seconds
     if args.load == "report exports":
         n = asyncio.run(_exports(args.base, args.token, args.session, args.n, stop_at))
+    elif args.load == "rehearsal":
+        n = asyncio.run(_rehearsals(args.base, args.token, args.session, stop_at))
     else:
         n = asyncio.run(_streams(args.base, args.token, args.n, stop_at))
     print(n, flush=True)
@@ -191,6 +210,7 @@ def main() -> int:
             url = f"sqlite:///{tmp}/bench.db"
             with running_api(url, tmp, core=(ROBOT, endpoint)) as (base, _pid), login(base) as client:
                 recorded = store_session(url, client, tick_lines(args.ticks))
+                t1 = client.get("/profiles", params={"name": "T1"}).json()["data"][0]["id"]
                 ids = iter(schedules(client, args.trials * len(LOADS) + 1))
                 watch = StateWatch(endpoint)
                 trial(client, watch, next(ids))  # warm-up: the API's first session, the core's first load
@@ -200,7 +220,8 @@ def main() -> int:
                     if n:
                         child = subprocess.Popen(
                             [sys.executable, __file__, "--load", name, "--base", base, "--token", tok,
-                             "--session", str(recorded), "--n", str(n), "--seconds", str(3.0 + 2.0 * args.trials)],
+                             "--session", str(t1 if name == "rehearsal" else recorded), "--n", str(n),
+                             "--seconds", str(3.0 + 2.0 * args.trials)],
                             stdout=subprocess.PIPE, text=True,
                         )  # fmt: skip
                         time.sleep(3.0)  # every client connected and the queue of exports full
@@ -237,7 +258,7 @@ def main() -> int:
         ok_all &= ok
         verdict = ("PASS" if p99 <= GOAL_P99_S else "PASS (machine)") if ok else "MISS"
         label = f"{n} {name}" if n else "no load"
-        unit = "" if not n else ("exports" if name == "report exports" else "events")
+        unit = {"report exports": "exports", "live streams": "events", "rehearsal": "rehearsals"}.get(name, "")
         print(
             f"{label:<22} {done:>7} {ms(statistics.median(replies))} {ms(p99)} {ms(statistics.median(stops)):>11} "
             f"{ms(float(np.percentile(stops, 99)))}   {verdict}{'' if stopped_first else ' (reply before stop)'}"

@@ -308,10 +308,12 @@ def test_a_router_killed_and_restarted_mid_session_loses_no_tick(topo):
     wait_until("ingestion to be under way", lambda: topo.session(s["id"])["ticks_stored"] > 0, 10.0)
     topo.router.kill()
     killed_at = time.monotonic()
-    assert topo.session(s["id"])["outcome"] is None  # mid-session: 600 rows are 6 s of exercise
-    time.sleep(1.0)
+    # mid-session (600 rows are 6 s of exercise): the API has lost the core's token with the router, and says so
+    lost = wait_until("the session interrupted", lambda: (x := topo.session(s["id"]))["outcome"] and x, 2.0)
+    assert lost["outcome"] == "interrupted" and lost["record_complete"] is None, lost
+    time.sleep(max(0.0, 1.0 - (time.monotonic() - killed_at)))
     topo.restart_router()  # on the same endpoint, launched 1 s after the kill
-    done = topo.wait_ended(s["id"])
+    done = wait_until("the record", lambda: (x := topo.session(s["id"]))["record_complete"] is not None and x, 30.0)
     assert done["outcome"] == "finished", done  # the core ran on alone; the API caught up once reconnected
     assert len(topo.assert_fully_ingested(done, "genuA")) == len(rows) - 1
     assert topo.api_sees_core()

@@ -77,7 +77,9 @@ def test_a_lost_link_interrupts_the_session_and_the_core_s_log_settles_its_outco
         t_cut = time.monotonic()
         proxy.down()
         gone = wait_for(clinic, s["id"], lambda x: x["outcome"] is not None, timeout=10.0)
-        assert time.monotonic() - t_cut < LOST_WITHIN_S
+        lost_after = time.monotonic() - t_cut
+        print(f"interrupted {lost_after * 1e3:.0f} ms after the link was cut")
+        assert lost_after < LOST_WITHIN_S
         assert gone["outcome"] == "interrupted" and gone["record_complete"] is None, gone
         time.sleep(max(0.0, 5.0 - (time.monotonic() - t_cut)))  # the core finishes the exercise meanwhile
         proxy.up()
