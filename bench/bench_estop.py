@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -194,6 +195,7 @@ def main() -> int:
         return load_main(args)
 
     genu = str(Path(sys.executable).with_name("genu"))
+    load_before = os.getloadavg()[0]
     results: list[tuple[str, int, list[float], list[float], int]] = []
     with tempfile.TemporaryDirectory() as tmp:
         port = free_port()
@@ -246,7 +248,8 @@ def main() -> int:
 
     print(f"genu e-stop: {args.trials} trials per load; genu core (sim) + genu api (uvicorn, SQLite) on loopback;")
     print(f"  reports of a {args.ticks}-tick session; goal reply p99 <= {GOAL_P99_S * 1e3:g} ms "
-          f"({MACHINE_P99_S * 1e3:g} ms at most here), the core stopped before the reply")  # fmt: skip
+          f"({MACHINE_P99_S * 1e3:g} ms at most here), the core stopped before the reply; machine load "
+          f"{load_before:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")  # fmt: skip
     print(f"{'load':<22} {'done':>7} {'reply med':>9} {'p99':>8} {'stopped med':>11} {'p99':>8}   result  (ms)")
     base_reply = statistics.median(results[0][2])
     base_p99 = float(np.percentile(results[0][2], 99))
