@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.render_pool import stop_workers
 from controlcore.controller import Controller, ControllerConfig
 from controlcore.experiment import metrics, run
 from drivers.sim.driver import SimRobot
@@ -164,7 +165,7 @@ class Rehearsals:
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
-        self._worker.shutdown(wait=False, cancel_futures=True)
+        stop_workers(self._worker)
 
     def _run(
         self, job: Rehearsal, spec: PatientSpec, position: np.ndarray, force: np.ndarray | None, dt_s: float

@@ -182,7 +182,9 @@ def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = 
             stored += 1
             last_state = line.split(",", 3)[2]
         s.ticks_stored = stored
-        if last_state is not None and s.outcome is None:
+        # a command's record (an e-stop's "stopped") is newer than the lines still on their way: an ended
+        # session's state does not go back to a moving one
+        if last_state is not None and s.outcome is None and not (s.state in ENDED and last_state not in ENDED):
             s.state = last_state
         more = page.get("next") is not None
         if page.get("complete") and stored >= int(page.get("start", 0)) + (len(text.split("\n")) if text else 0):

@@ -20,7 +20,7 @@ import pytest
 from controlcore.wire import log_line
 from tests.backend.test_exports import synthetic_tick
 from tests.backend.test_session_faults import Clinic, running_clinic
-from tests.backend.test_sessions import T1
+from tests.backend.test_sessions import PARAMS, T1, lab_text
 
 EXPORTS = 30
 TICKS = 1000
@@ -37,14 +37,19 @@ def stored_session(clinic: Clinic, ticks: int) -> int:
     from db.engine import make_engine, make_sessionmaker
     from db.models import Session, SessionTick
 
-    first = clinic.start_session(T1[:101])  # a real one, for its schedule; it finishes within 1 s
-    clinic.wait_ended(first["id"], timeout=30.0)
+    c = clinic.client
+    patient = c.post("/patients", json={"code": "R-1", "name": "Ana", "date_of_birth": "1961-04-30", "side": "left"})
+    profile = c.post("/profiles", data={"name": "R-101"}, files={"position": ("t.txt", lab_text(T1[:101]))})
+    body = {"patient_id": patient.json()["id"], "profile_id": profile.json()["id"], "robot": "elsewhere",
+            "start": (datetime.now(UTC) + timedelta(days=400)).isoformat(), "params": PARAMS}  # fmt: skip
+    schedule = c.post("/schedules", json=body)
+    assert schedule.status_code == 201, schedule.text
     engine = make_engine(clinic.backend.env["GENU_DATABASE_URL"])
     try:
         with make_sessionmaker(engine)() as db:
             start = datetime(2031, 6, 1, tzinfo=UTC)
             s = Session(
-                schedule_id=first["schedule_id"], robot="elsewhere", session_key="stored-report", state="finished",
+                schedule_id=schedule.json()["id"], robot="elsewhere", session_key="stored-report", state="finished",
                 outcome="finished", started_at=start, ended_at=start + timedelta(seconds=ticks / 100),
                 ticks_stored=ticks, record_complete=True,
             )  # fmt: skip
@@ -63,9 +68,10 @@ class Exports:
     def __init__(self, base: str, headers: dict, session_id: int) -> None:
         self.in_flight = 0
         self.done = 0
-        self._stop = threading.Event()
         self._args = (base, headers, session_id)
-        self._thread = threading.Thread(target=lambda: asyncio.run(self._run()), daemon=True)
+        self._loop = asyncio.new_event_loop()
+        self._task: asyncio.Future | None = None
+        self._thread = threading.Thread(target=self._loop.run_until_complete, args=(self._run(),), daemon=True)
         self._thread.start()
 
     async def _run(self) -> None:
@@ -73,18 +79,25 @@ class Exports:
         async with httpx.AsyncClient(base_url=base, headers=headers, timeout=120.0) as c:
 
             async def one() -> None:
-                while not self._stop.is_set():
+                while True:
                     self.in_flight += 1
                     r = await c.get(f"/sessions/{sid}/export", params={"format": "report"})
                     self.in_flight -= 1
                     assert r.status_code == 200 and b"<svg" in r.content, r.text[:200]
                     self.done += 1
 
-            await asyncio.gather(*(one() for _ in range(EXPORTS)))
+            self._task = asyncio.gather(*(one() for _ in range(EXPORTS)))
+            try:
+                await self._task
+            except asyncio.CancelledError:
+                pass
 
     def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=120.0)
+        """Hang up on the exports still waiting (the API drops them at its shutdown)."""
+        if self._task is not None:
+            self._loop.call_soon_threadsafe(self._task.cancel)
+        self._thread.join(timeout=30.0)
+        self._loop.close()
 
 
 def test_the_e_stop_answers_within_250_ms_with_the_core_stopped_while_30_reports_export(clinic):
@@ -92,10 +105,11 @@ def test_the_e_stop_answers_within_250_ms_with_the_core_stopped_while_30_reports
     c = clinic.client
     load = Exports(str(c.base_url), dict(c.headers), sid)
     try:
-        deadline = time.monotonic() + 60.0
-        while load.done < 1:  # every client waiting, and the render processes busy with them
-            assert time.monotonic() < deadline, "no report exported within 60 s"
+        deadline = time.monotonic() + 30.0
+        while load.in_flight < EXPORTS:  # every client waiting, and the render processes starting on them
+            assert time.monotonic() < deadline, f"{load.in_flight} exports in flight after 30 s"
             time.sleep(0.1)
+        time.sleep(1.0)
         replies, in_flight = [], []
         for k in range(TRIALS):
             s = clinic.start_session(T1[: 600 + k])
@@ -109,6 +123,10 @@ def test_the_e_stop_answers_within_250_ms_with_the_core_stopped_while_30_reports
             assert r.json()["reply"] == {"v": 1, "ok": True, "reason": None, "state": "stopped", "estop": True}
             assert r.json()["recorded"] is True and r.json()["session"]["state"] == "stopped"
             assert c.get(f"/sessions/{s['id']}").json()["state"] == "stopped"
+        deadline = time.monotonic() + 60.0
+        while load.done < 1:  # and they were being rendered, not stuck
+            assert time.monotonic() < deadline, "no report exported within 60 s"
+            time.sleep(0.1)
         served = load.done
     finally:
         load.stop()

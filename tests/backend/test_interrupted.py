@@ -1,32 +1,24 @@
 """A session whose core is lost becomes ``interrupted`` within 2 s of the core's liveliness token vanishing, and
 its stored outcome ends up matching the core's log (real ``genu core`` and ``genu api`` subprocesses).
 
-- the core SIGKILLed mid-session: interrupted within 2 s (it stayed "running" as long as the core was down);
-  restarted, its log without an end line is stored to its last flushed tick and the record closes incomplete;
-- only the link lost (a TCP proxy between the API and the core, cut): interrupted within 2 s; the core goes on
-  and finishes the exercise on its own; once the link is back the ingestion stores the whole log and the
-  outcome becomes the log's, ``finished``, with a complete record.
+Here only the link is lost (a TCP proxy between the API and the core, cut): interrupted within 2 s; the core
+goes on and finishes the exercise on its own; once the link is back the ingestion stores the whole log and the
+outcome becomes the log's, ``finished``, with a complete record. The core SIGKILLed mid-session (interrupted
+within 2 s, on the live page too, then its log stored to the last flushed tick once it restarts) is
+tests/web/test_live_interrupted.py.
 """
 
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from types import SimpleNamespace
-
-import pytest
 
 from controlcore.sessionlog import read_log
 from tests.backend.conftest import fresh_database
-from tests.backend.test_session_faults import Clinic, CoreProcess, CuttableProxy, running_clinic
+from tests.backend.test_session_faults import Clinic, CoreProcess, CuttableProxy
 from tests.backend.test_sessions import T1
 
 LOST_WITHIN_S = 2.0
-
-
-@pytest.fixture
-def clinic(tmp_path: Path):
-    yield from running_clinic(tmp_path, tmp_path / "core-logs")
 
 
 def wait_for(clinic: Clinic, sid: int, done, timeout: float, poll_s: float = 0.05) -> dict:
@@ -37,27 +29,6 @@ def wait_for(clinic: Clinic, sid: int, done, timeout: float, poll_s: float = 0.0
             return s
         assert time.monotonic() < deadline, repr(s)
         time.sleep(poll_s)
-
-
-def test_a_killed_core_s_session_is_interrupted_within_2_s_and_keeps_every_flushed_tick(clinic):
-    s = clinic.start_session(T1[:2000])
-    time.sleep(2.5)
-    assert clinic.client.get(f"/sessions/{s['id']}").json()["state"] == "running"
-    t_kill = time.monotonic()
-    clinic.core.kill()
-    gone = wait_for(clinic, s["id"], lambda x: x["outcome"] is not None, timeout=10.0)
-    lost_after = time.monotonic() - t_kill
-    print(f"interrupted {lost_after * 1e3:.0f} ms after the SIGKILL")
-    assert lost_after < LOST_WITHIN_S
-    assert gone["outcome"] == gone["state"] == "interrupted" and gone["record_complete"] is None, gone
-    assert gone["record_note"].startswith("interrupted: the core of robot 'clinicbot' was lost at ")
-    assert "the rest of its log is stored when it answers again" in gone["record_note"]
-    clinic.core.start()  # back, idle: the log on its disk has no end line
-    done = wait_for(clinic, s["id"], lambda x: x["record_complete"] is not None, timeout=30.0, poll_s=0.2)
-    log = read_log(clinic.core.log_dir / f"{s['session_key']}.csv")
-    assert not log.complete and done["ticks_stored"] == len(log.rows) >= 100
-    assert done["outcome"] == "interrupted" and done["record_complete"] is False
-    assert "no longer on this session" in done["record_note"] and "without its end line" in done["record_note"]
 
 
 def test_a_lost_link_interrupts_the_session_and_the_core_s_log_settles_its_outcome(tmp_path):

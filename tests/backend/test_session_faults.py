@@ -1,7 +1,7 @@
 """Faults during a running session, seen from the clinic's record (issue 7 section 2).
 
-- the core SIGKILLed mid-session and restarted: the backend stores every tick the core had flushed and
-  closes the session as ``interrupted``, ``record_complete`` false, with the reason;
+- the core SIGKILLed mid-session and restarted: tests/web/test_live_interrupted.py (interrupted within 2 s,
+  then every tick the core had flushed stored and the record closed incomplete, with the reason);
 - the session log's disk full: the core stops safely, the backend closes the session as ``stopped`` with
   the core's reason and ``record_complete`` false;
 - the database down for 30 s mid-session (PostgreSQL behind a TCP proxy the test cuts): the core finishes
@@ -112,13 +112,12 @@ class Clinic:
         assert r.status_code == 201, r.text
         return r.json()
 
-    def wait_ended(self, sid: int, timeout: float, field: str = "outcome") -> dict:
-        """The session once ``field`` (outcome, or record_complete: the record settled) is no longer null."""
+    def wait_ended(self, sid: int, timeout: float) -> dict:
         deadline = time.monotonic() + timeout
         while True:
             try:
                 s = self.client.get(f"/sessions/{sid}").json()
-                if s.get(field) is not None:
+                if s.get("outcome") is not None:
                     return s
             except httpx.TransportError:
                 pass
@@ -143,29 +142,6 @@ def running_clinic(tmp: Path, log_dir: Path) -> Iterator[Clinic]:
                 c.close()
     finally:
         core.stop()  # also when the clinic could not start: no core left running after the test
-
-
-@pytest.fixture
-def clinic(tmp_path: Path) -> Iterator[Clinic]:
-    yield from running_clinic(tmp_path, tmp_path / "core-logs")
-
-
-def test_a_core_killed_mid_session_leaves_an_interrupted_record_with_every_flushed_tick(clinic):
-    s = clinic.start_session(T1[:2000])
-    time.sleep(3.0)
-    clinic.core.kill()
-    clinic.core.start()  # the same robot comes back (a restart policy would do this)
-    done = clinic.wait_ended(s["id"], timeout=30.0, field="record_complete")
-    assert done["outcome"] == "interrupted" and done["record_complete"] is False, done
-    assert "no longer on this session" in done["record_note"] and "without its end line" in done["record_note"]
-    log = read_log(clinic.core.log_dir / f"{s['session_key']}.csv")
-    assert not log.complete and len(log.rows) >= 100  # flushed every second: about 2 s of it reached the disk
-    assert done["ticks_stored"] == len(log.rows)
-    page = clinic.client.get(f"/sessions/{s['id']}/ticks", params={"limit": 10_000}).json()
-    assert [int(r[0]) for r in page["rows"]] == list(range(len(log.rows)))
-    # the restarted core is idle and takes a new session
-    again = clinic.start_session(T1[:150])
-    assert clinic.wait_ended(again["id"], timeout=30.0)["outcome"] == "finished"
 
 
 @pytest.fixture
