@@ -68,6 +68,7 @@ BENCHES = (
     # shortens only the timing: fewer runs, fewer seconds
     Bench("bench_export", quick_args=("--runs", "2"), quick_timeout_s=450.0, optional=True),  # 290 s seen
     Bench("bench_api_read", quick_args=("--seconds", "5"), optional=True),
+    Bench("bench_estop", quick_args=("--trials", "5")),  # about 6 minutes with its 20 trials per load
     # the hour of the 3D view with a browser on it; --quick only shows the figures are there
     Bench(
         "bench_viewer_memory",
