@@ -54,6 +54,7 @@ from controlcore.loop import (
     TickRecord,
     Transition,
 )
+from controlcore.motion_limits import check_motion
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS, TableError, parse_table, validate_profile
 from controlcore.safety import SafetyLimits
 from controlcore.sessionlog import SessionLog, check_session_id, log_path, read_log
@@ -398,6 +399,7 @@ class CoreService:
             if force is not None and len(force) != len(profile):
                 raise ValueError(f"force has {len(force)} rows where the profile has {len(profile)}")
             validate_profile(profile, within_limits=True)
+            check_motion(profile, self.cfg.dt_s)
             params = req.get("params") or {}
             if not isinstance(params, dict):
                 raise ValueError("params must be an object of controller settings")

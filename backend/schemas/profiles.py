@@ -8,6 +8,20 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 
+class MotionLimitsUsed(BaseModel):
+    speed: list[float] = Field(description="per-DOF speed limits [m/s, m/s, rad/s, rad/s]")
+    window_s: float = Field(description="the window the speeds are judged over [s]")
+    accel_actuator_m_per_s2: float = Field(description="bound on the DMP reproduction's actuator acceleration")
+
+
+class MotionFigures(BaseModel):
+    peak_speed_50ms: list[float] = Field(
+        description="largest speed over a 50 ms window per DOF [m/s, m/s, rad/s, rad/s]"
+    )
+    peak_accel_m_per_s2: float = Field(description="largest actuator acceleration of the joint DMP's reproduction")
+    limits: MotionLimitsUsed
+
+
 class Feasibility(BaseModel):
     ok: bool = Field(description="within_limits and no singular rows")
     verdict: Literal["clear", "evasion", "outside_limits"] = Field(
@@ -28,6 +42,10 @@ class Feasibility(BaseModel):
         description="profiles with singular stretches: the rehearsal on the simulated robot (backend.prediction):"
         " status pending/done/failed, omega_min_deg_min, delta_q_max_m, evader_active_s, diverged",
     )
+    motion: MotionFigures | None = Field(
+        default=None, description="what the table asks of the robot (None for profiles stored before the check)"
+    )
+    notes: list[str] = Field(default=[], description="what the upload did to the table, e.g. resampled to 10 ms")
 
 
 class ProfilePublic(BaseModel):
