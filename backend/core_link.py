@@ -10,11 +10,13 @@ it) raises ``CoreUnreachable``; a reply that is not a schema-1 message raises ``
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import math
 import threading
 import time
+from collections.abc import Callable
 
 import zenoh
 
@@ -27,6 +29,7 @@ COMMAND_TIMEOUT_S = 5.0  # load checks the profile and fits the DMP before it re
 STATUS_TIMEOUT_S = 0.5  # /healthz
 OPEN_RETRY_S = 2.0
 LOG_TIMEOUT_S = 5.0
+ALIVE_KEYS = "genu/*/alive"  # every core's liveliness token (controlcore.wire.keys)
 
 
 class CoreUnreachable(Exception):
@@ -60,6 +63,10 @@ class LiveState:
         self._payload: bytes | None = None
         self._count = 0
         self._at = -math.inf
+        # for the dashboard's streams (api.routes.robots.live): the latest message as an SSE event, encoded
+        # once for every browser showing it, and each session's planned duration
+        self.event: tuple[int, str] | None = None
+        self.durations: dict[str, float | None] = {}
 
     def receive(self, sample: zenoh.Sample) -> None:
         self._payload = sample.payload.to_bytes()
@@ -74,6 +81,8 @@ class CoreLink:
     def __init__(self, settings: Settings) -> None:
         self.settings = settings
         self._z: zenoh.Session | None = None
+        self._alive_sub: zenoh.Subscriber | None = None
+        self._lost_handlers: list[Callable[[str], None]] = []
         self._live: dict[str, tuple[LiveState, zenoh.Subscriber]] = {}
         self._live_lock = threading.Lock()
         self._closed = threading.Event()
@@ -96,9 +105,24 @@ class CoreLink:
                 z.close()
                 return True
             self._z = z
+        # a core's token vanishes when its process ends (the link drops at once: 20 ms after a SIGKILL on
+        # loopback) or, if its host or the network goes silent, when the Zenoh lease runs out. With history:
+        # a client is told of a token declared before it subscribed only so, and then of its end too.
+        self._alive_sub = z.liveliness().declare_subscriber(ALIVE_KEYS, self._on_alive, history=True)
         for robot in self.settings.robot_ids:  # so the first page load already has a state to show
             self.live(robot)
         return True
+
+    def on_core_lost(self, handler: Callable[[str], None]) -> None:
+        """Call ``handler(robot)`` (on a Zenoh thread: it must not block) when a core's liveliness token vanishes."""
+        self._lost_handlers.append(handler)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            robot = str(sample.key_expr).split("/")[1]
+            log.warning("the core of robot %r is gone (its liveliness token vanished)", robot)
+            for handler in self._lost_handlers:
+                handler(robot)
 
     def _retry_open(self) -> None:
         while not self._closed.wait(OPEN_RETRY_S):
@@ -112,6 +136,9 @@ class CoreLink:
             for _, sub in self._live.values():
                 sub.undeclare()
             self._live.clear()
+            if self._alive_sub is not None:
+                self._alive_sub.undeclare()
+                self._alive_sub = None
         if self._z is not None:
             self._z.close()
             self._z = None
@@ -142,6 +169,51 @@ class CoreLink:
             raise ValueError(f"unknown command {verb!r}")
         body = None if payload is None else wire.encode({"v": wire.SCHEMA_VERSION, **payload})
         return self._get(robot, f"{wire.keys(robot)['cmd']}/{verb}", body, timeout)
+
+    async def command_async(
+        self, robot: str, verb: str, payload: dict | None = None, timeout: float = COMMAND_TIMEOUT_S
+    ) -> dict:
+        """``command`` without a thread: the query goes out on Zenoh's real-time priority, express (not batched
+        behind the state stream), and its reply, delivered by Zenoh's own callback thread, resolves a future of
+        the running event loop. Nothing of the API's thread pools is used, so a saturated pool cannot delay it."""
+        if verb not in wire.COMMANDS:
+            raise ValueError(f"unknown command {verb!r}")
+        z = self._z
+        if z is None:
+            raise CoreUnreachable(robot, " (no Zenoh session)")
+        loop = asyncio.get_running_loop()
+        answer: asyncio.Future[bytes | None] = loop.create_future()
+
+        def settle(value: bytes | None) -> None:
+            if not answer.done():
+                answer.set_result(value)
+
+        def from_zenoh(value: bytes | None) -> None:
+            try:
+                loop.call_soon_threadsafe(settle, value)
+            except RuntimeError:  # the loop has closed (the API is shutting down): nobody waits any more
+                pass
+
+        def on_reply(reply: zenoh.Reply) -> None:
+            if reply.ok is not None:
+                from_zenoh(reply.ok.payload.to_bytes())
+
+        def on_end() -> None:  # every reply in, or the timeout: a query nobody answered settles with None
+            from_zenoh(None)
+
+        body = None if payload is None else wire.encode({"v": wire.SCHEMA_VERSION, **payload})
+        z.get(
+            f"{wire.keys(robot)['cmd']}/{verb}",
+            zenoh.handlers.Callback(on_reply, on_end),
+            payload=body,
+            timeout=timeout,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
+        raw = await answer
+        if raw is None:
+            raise CoreUnreachable(robot)
+        return wire.decode(raw)
 
     def fetch_log_page(self, robot: str, session_key: str, start: int, timeout: float = LOG_TIMEOUT_S) -> dict:
         """One page of the session log from tick ``start``: ``{ok, columns, rows, start, next, complete, meta}``."""

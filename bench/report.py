@@ -69,6 +69,7 @@ BENCHES = (
     Bench("bench_export", quick_args=("--runs", "2"), quick_timeout_s=450.0, optional=True),  # 290 s seen
     Bench("bench_api_read", quick_args=("--seconds", "5"), optional=True),
     Bench("bench_zenoh_acl", quick_args=("--n", "300")),
+    Bench("bench_estop", quick_args=("--trials", "5")),  # about 6 minutes with its 20 trials per load
     # the hour of the 3D view with a browser on it; --quick only shows the figures are there
     Bench(
         "bench_viewer_memory",
