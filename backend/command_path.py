@@ -62,7 +62,7 @@ class CommandPath:
 
     def _record(self, actor: Principal, session_id: int, verb: str, state: str) -> SessionPublic:
         with self.sessionmaker() as db:
-            return SessionPublic.model_validate(crud.record_command(db, actor, session_id, verb, state))  # type: ignore[arg-type]
+            return SessionPublic.model_validate(crud.record_command(db, actor, session_id, verb, state))
 
     async def forward(self, link: CoreLink, actor: Principal, session_id: int, verb: str) -> CommandReply:
         """Send ``verb`` to the session's robot; an e-stop goes out before any check. Raises NotFound,

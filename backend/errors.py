@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Awaitable, Callable
+
 from fastapi import FastAPI, Request, status
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -21,7 +23,12 @@ def field_name(loc: tuple) -> str:
     return ".".join(parts)
 
 
-async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+# Starlette types every handler as taking an Exception: each is registered for its class only (install).
+Handler = Callable[[Request, Exception], Awaitable[JSONResponse]]
+
+
+async def _validation(_: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
     detail = []
     for e in exc.errors():
         msg = str(e.get("msg", "invalid"))
@@ -31,37 +38,27 @@ async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
     return JSONResponse(status_code=status.HTTP_422_UNPROCESSABLE_CONTENT, content={"detail": detail})
 
 
-async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
-    return JSONResponse(status_code=status.HTTP_404_NOT_FOUND, content={"detail": str(exc)})
-
-
-async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
-    return JSONResponse(status_code=status.HTTP_409_CONFLICT, content={"detail": str(exc)})
-
-
-async def _invalid(_: Request, exc: Invalid) -> JSONResponse:
+async def _invalid(_: Request, exc: Exception) -> JSONResponse:
     """The same shape as a request validation error: ``[{"loc": [source, field], "msg", "type"}]``."""
+    assert isinstance(exc, Invalid)
     detail = [{"loc": [exc.source, exc.field], "msg": str(exc), "type": "value_error"}]
     return JSONResponse(status_code=status.HTTP_422_UNPROCESSABLE_CONTENT, content={"detail": detail})
 
 
-async def _too_large(_: Request, exc: TooLarge) -> JSONResponse:
-    return JSONResponse(status_code=status.HTTP_413_CONTENT_TOO_LARGE, content={"detail": str(exc)})
+def _detail(status_code: int) -> Handler:
+    """A handler answering ``status_code`` with the exception's message as ``detail``."""
 
+    async def handler(_: Request, exc: Exception) -> JSONResponse:
+        return JSONResponse(status_code=status_code, content={"detail": str(exc)})
 
-async def _core_refused(_: Request, exc: CoreRefused) -> JSONResponse:
-    return JSONResponse(status_code=status.HTTP_409_CONFLICT, content={"detail": str(exc)})
-
-
-async def _core_unreachable(_: Request, exc: CoreUnreachable) -> JSONResponse:
-    return JSONResponse(status_code=status.HTTP_503_SERVICE_UNAVAILABLE, content={"detail": str(exc)})
+    return handler
 
 
 def install(app: FastAPI) -> None:
-    app.add_exception_handler(CoreRefused, _core_refused)
-    app.add_exception_handler(CoreUnreachable, _core_unreachable)
+    app.add_exception_handler(CoreRefused, _detail(status.HTTP_409_CONFLICT))
+    app.add_exception_handler(CoreUnreachable, _detail(status.HTTP_503_SERVICE_UNAVAILABLE))
     app.add_exception_handler(RequestValidationError, _validation)
-    app.add_exception_handler(NotFound, _not_found)
-    app.add_exception_handler(Conflict, _conflict)
+    app.add_exception_handler(NotFound, _detail(status.HTTP_404_NOT_FOUND))
+    app.add_exception_handler(Conflict, _detail(status.HTTP_409_CONFLICT))
     app.add_exception_handler(Invalid, _invalid)
-    app.add_exception_handler(TooLarge, _too_large)
+    app.add_exception_handler(TooLarge, _detail(status.HTTP_413_CONTENT_TOO_LARGE))

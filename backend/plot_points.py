@@ -14,7 +14,7 @@ import math
 import threading
 from collections import OrderedDict
 from collections.abc import Callable
-from typing import TypeVar
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -64,7 +64,7 @@ def extremes(x: np.ndarray, k: int, magnitude: bool = False) -> np.ndarray:
     return np.column_stack((np.where(min_first, lo, hi), np.where(min_first, hi, lo))).ravel()
 
 
-class PlotCache:
+class PlotCache(Generic[T]):
     """profile id -> its plot (``ProfilePlot``, about 0.2 MB at most), the ``MAX_ENTRIES`` latest used. A
     stored profile never changes (``backend.profile_cache``), so nothing expires. The plot of a long profile
     costs seconds of CPU and some 50 MB while it is made; readers of the same profile wait for the one
@@ -73,7 +73,7 @@ class PlotCache:
     MAX_ENTRIES = 64
 
     def __init__(self) -> None:
-        self._entries: OrderedDict[int, object] = OrderedDict()
+        self._entries: OrderedDict[int, T] = OrderedDict()
         self._lock = threading.Lock()
         self._making: dict[int, threading.Lock] = {}
 
@@ -81,12 +81,12 @@ class PlotCache:
         with self._lock:
             if profile_id in self._entries:
                 self._entries.move_to_end(profile_id)
-                return self._entries[profile_id]  # type: ignore[return-value]
+                return self._entries[profile_id]
             making = self._making.setdefault(profile_id, threading.Lock())
         with making:
             with self._lock:
                 if profile_id in self._entries:
-                    return self._entries[profile_id]  # type: ignore[return-value]
+                    return self._entries[profile_id]
             try:
                 plot = make()
             finally:

@@ -20,7 +20,7 @@ from sqlalchemy.orm import Session as DbSession
 
 from backend.crud.patients import get_patient
 from backend.crud.sessions import get_session
-from controlcore.wire import LOG_COLUMNS
+from controlcore.wire import LOG_COLUMNS, LOG_FIELDS
 from db.models import Schedule, Session, SessionTick
 
 DOFS = ("xm", "zm", "theta", "psi")
@@ -29,26 +29,8 @@ NOMINAL_DT_S = 0.01
 """The core's control period [s], the tick period of a session with fewer than two ticks."""
 
 STATE_COLUMN = LOG_COLUMNS.index("state")
-GROUPS: dict[str, tuple[str, ...]] = {
-    "seq": ("seq",),
-    "t_s": ("t_s",),
-    "progress": ("progress",),
-    "y_ref": tuple(f"y_ref_{d}" for d in DOFS),
-    "y": tuple(f"y_{d}" for d in DOFS),
-    "q_ref": tuple(f"q_ref_{i}" for i in range(1, 5)),
-    "q": tuple(f"q_{i}" for i in range(1, 5)),
-    "omega_deg": tuple(f"omega_{p}_deg" for p in ("12", "13", "14", "23", "24", "34")),
-    "omega_min_deg": ("omega_min_deg",),
-    "pair": ("pair_i", "pair_j"),
-    "det_jd": ("det_jd",),
-    "evader_active": ("evader_active",),
-    "sing_pin": ("sing_pin",),
-    "wrench": tuple(f"wrench_{c}" for c in ("fx", "fy", "fz", "mx", "my", "mz")),
-    "f_eva": tuple(f"f_eva_{i}" for i in range(1, 5)),
-    "f_adm": tuple(f"f_adm_{i}" for i in range(1, 5)),
-    "tau": tuple(f"tau_{i}" for i in range(1, 5)),
-}
-"""The numeric columns by quantity, in LOG_COLUMNS order (each group is contiguous)."""
+GROUPS: dict[str, tuple[str, ...]] = {name: cols for name, cols in LOG_FIELDS if name != "state"}
+"""The numeric columns by StateMessage field, in LOG_COLUMNS order (each group is contiguous)."""
 ANALYSIS = ("t_s", "y_ref", "y", "omega_min_deg", "det_jd", "evader_active", "sing_pin", "wrench")
 """The groups the summary, the series and the report read: 19 of the 49 numeric columns, parsed in about
 half the time of all of them."""

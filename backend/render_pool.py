@@ -86,7 +86,7 @@ def stop_workers(pool: ProcessPoolExecutor) -> None:
     """Shut ``pool`` down now: what waits is dropped and what runs is killed (a render or a rehearsal writes
     nothing, so nothing is lost; waiting would hold the API's exit for seconds). ``terminate_workers`` comes
     with Python 3.14; until then the executor's own table of its processes."""
-    processes = list((pool._processes or {}).values())  # type: ignore[attr-defined]
+    processes = list((pool._processes or {}).values())
     pool.shutdown(wait=False, cancel_futures=True)
     for p in processes:
         p.terminate()

@@ -231,4 +231,5 @@ def check_motion(y: Array, dt_s: float, limits: MotionLimits = DEFAULT_LIMITS) -
             limits.accel_actuator_m_per_s2,
         )
     peaks = speeds.max(axis=0) if len(speeds) else np.zeros(4)
-    return MotionReport(tuple(float(v) for v in peaks), peak)  # type: ignore[arg-type]
+    p0, p1, p2, p3 = (float(v) for v in peaks)
+    return MotionReport((p0, p1, p2, p3), peak)

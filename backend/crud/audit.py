@@ -3,14 +3,24 @@
 from __future__ import annotations
 
 from datetime import date, datetime
-from typing import Any
+from typing import Any, Protocol
 
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from db.models import AuditEntry, User
+from db.models import AuditEntry
 
 CLI_ACTOR = "cli"
+
+
+class Actor(Protocol):
+    """Who writes: a ``db.models.User`` or the request's ``token_cache.Principal`` (the audit reads these two)."""
+
+    @property
+    def id(self) -> int: ...
+
+    @property
+    def name(self) -> str: ...
 
 
 def snapshot(row: Any, fields: tuple[str, ...]) -> dict[str, Any]:
@@ -24,7 +34,7 @@ def snapshot(row: Any, fields: tuple[str, ...]) -> dict[str, Any]:
 
 def record(
     session: Session,
-    actor: User | None,
+    actor: Actor | None,
     action: str,
     entity: str,
     entity_id: int | None,

@@ -11,7 +11,7 @@ from sqlalchemy.orm import Session
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, NotFound
 from db.base import utcnow
-from db.models import Patient, User
+from db.models import Patient
 from db.search import fold
 
 FIELDS = ("code", "name", "date_of_birth", "side", "notes", "archived_at")
@@ -67,7 +67,7 @@ def _commit(session: Session) -> None:
         raise Conflict(*DUPLICATE_CODE) from None
 
 
-def create_patient(session: Session, actor: User, data: dict[str, Any]) -> Patient:
+def create_patient(session: Session, actor: audit.Actor, data: dict[str, Any]) -> Patient:
     if _code_taken(session, data["code"]):
         raise Conflict(*DUPLICATE_CODE)
     patient = Patient(**data)
@@ -82,7 +82,7 @@ def create_patient(session: Session, actor: User, data: dict[str, Any]) -> Patie
     return patient
 
 
-def update_patient(session: Session, actor: User, patient_id: int, changes: dict[str, Any]) -> Patient:
+def update_patient(session: Session, actor: audit.Actor, patient_id: int, changes: dict[str, Any]) -> Patient:
     """Apply the PATCH ``changes``; ``archived`` true/false archives or restores."""
     patient = get_patient(session, patient_id)
     if "code" in changes and _code_taken(session, changes["code"], other_than=patient.id):
@@ -99,7 +99,7 @@ def update_patient(session: Session, actor: User, patient_id: int, changes: dict
     return patient
 
 
-def archive_patient(session: Session, actor: User, patient_id: int) -> Patient:
+def archive_patient(session: Session, actor: audit.Actor, patient_id: int) -> Patient:
     """Archive (idempotent: archiving an archived patient changes nothing and records nothing)."""
     patient = get_patient(session, patient_id)
     if patient.archived_at is not None:

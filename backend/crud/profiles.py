@@ -18,7 +18,7 @@ from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
 from controlcore.motion_limits import CORE_PERIOD_S, resample_to_period
 from db.base import utcnow
-from db.models import Patient, Profile, User
+from db.models import Patient, Profile
 
 VERSION_RETRIES = 3
 # A profile's description leaves its tables in the database: rows x 4 float64 each (150 KB for the lab's T1),
@@ -110,7 +110,7 @@ def tables(
 
 def create_profile(
     session: Session,
-    actor: User,
+    actor: audit.Actor,
     name: str,
     position_raw: bytes,
     force_raw: bytes | None,
@@ -147,7 +147,7 @@ def create_profile(
     raise Conflict("name", "too many concurrent uploads of this name, try again")
 
 
-def retire_profile(session: Session, actor: User, profile_id: int) -> Profile:
+def retire_profile(session: Session, actor: audit.Actor, profile_id: int) -> Profile:
     """Hide the profile from lists and booking (idempotent); it stays readable for the sessions that used it."""
     p = get_profile(session, profile_id)
     if p.retired_at is None:

@@ -17,7 +17,7 @@ from sqlalchemy.orm import Session
 from backend.crud import audit, pages
 from backend.crud.errors import Conflict, Invalid, NotFound
 from db.base import utcnow
-from db.models import Patient, Profile, Schedule, User
+from db.models import Patient, Profile, Schedule
 from db.models import Session as RunSession
 
 SETUP_MARGIN = timedelta(minutes=5)
@@ -188,7 +188,7 @@ def _place(session: Session, s: Schedule, profile: Profile) -> None:
         )
 
 
-def create_schedule(session: Session, actor: User, data: dict[str, Any]) -> Schedule:
+def create_schedule(session: Session, actor: audit.Actor, data: dict[str, Any]) -> Schedule:
     profile = _profile_for(session, data["patient_id"], data["profile_id"])
     s = Schedule(**data, status="scheduled", created_by=actor.id)
     try:
@@ -213,7 +213,7 @@ def _live(session: Session, s: Schedule) -> None:
         raise Conflict("start", f"schedule {s.id} has already started")
 
 
-def update_schedule(session: Session, actor: User, schedule_id: int, changes: dict[str, Any]) -> Schedule:
+def update_schedule(session: Session, actor: audit.Actor, schedule_id: int, changes: dict[str, Any]) -> Schedule:
     s = get_schedule(session, schedule_id)
     _live(session, s)
     before = audit.snapshot(s, FIELDS)
@@ -231,7 +231,7 @@ def update_schedule(session: Session, actor: User, schedule_id: int, changes: di
     return s
 
 
-def cancel_schedule(session: Session, actor: User, schedule_id: int) -> Schedule:
+def cancel_schedule(session: Session, actor: audit.Actor, schedule_id: int) -> Schedule:
     """Cancel (idempotent: cancelling a cancelled schedule changes and records nothing). A schedule that has
     been started as a session is refused (409 naming the session): its run is recorded against it."""
     s = get_schedule(session, schedule_id)

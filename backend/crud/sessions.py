@@ -15,8 +15,9 @@ from backend.crud import audit, pages
 from backend.crud.errors import Conflict, NotFound
 from backend.crud.profiles import table
 from backend.crud.schedules import START_EARLY, get_schedule, resample
+from controlcore import wire
 from db.base import utcnow
-from db.models import Profile, Session, SessionTick, User
+from db.models import Profile, Session, SessionTick
 
 FIELDS = ("schedule_id", "robot", "session_key", "state", "outcome")
 FORWARDED = ("pause", "resume", "stop", "estop")
@@ -98,7 +99,7 @@ def startable(db: DbSession, schedule_id: int, start: datetime, end: datetime, n
         raise Conflict("schedule_id", f"schedule {schedule_id} ended at {_utc(end)} without a run: book it again")
 
 
-def start_session(db: DbSession, link: CoreLink, actor: User, schedule_id: int) -> Session:
+def start_session(db: DbSession, link: CoreLink, actor: audit.Actor, schedule_id: int) -> Session:
     """Load and start the schedule's profile on its robot. The row is committed only once the core has
     started; a refusal raises CoreRefused, no core CoreUnreachable (and nothing is stored)."""
     sched = get_schedule(db, schedule_id)
@@ -141,7 +142,7 @@ def command_target(db: DbSession, session_id: int) -> Session:
     return get_session(db, session_id)
 
 
-def record_command(db: DbSession, actor: User, session_id: int, verb: str, state: str) -> Session:
+def record_command(db: DbSession, actor: audit.Actor, session_id: int, verb: str, state: str) -> Session:
     """After the core has obeyed ``verb``: the session's state (while it has no outcome) and the audit row."""
     s = get_session(db, session_id)
     if s.outcome is None:
@@ -169,7 +170,7 @@ def incomplete(db: DbSession) -> list[tuple[int, str, str]]:
     heard from since (``interrupt``)."""
     pending = Session.outcome.is_(None) | ((Session.outcome == INTERRUPTED) & Session.record_complete.is_(None))
     rows = db.execute(select(Session.id, Session.robot, Session.session_key).where(pending))
-    return [tuple(r) for r in rows]
+    return list(rows.tuples())
 
 
 INTERRUPTED = "interrupted"
@@ -197,17 +198,17 @@ def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = 
         s = db.get(Session, session_id, with_for_update=db.get_bind().dialect.name == "postgresql")
         assert s is not None
         stored = s.ticks_stored
-        last_state = None
+        last_state: str | None = None
         text = page.get("rows") or ""
         for line in text.split("\n") if text else []:
-            seq = int(line.split(",", 1)[0])
+            seq, state = wire.log_head(line)
             if seq < stored:
                 continue
             if seq != stored:  # a gap: stop here, the next fetch starts again at ticks_stored
                 break
             db.add(SessionTick(session_id=s.id, seq=seq, line=line))
             stored += 1
-            last_state = line.split(",", 3)[2]
+            last_state = state
         s.ticks_stored = stored
         # a command's record (an e-stop's "stopped") is newer than the lines still on their way: an ended
         # session's state does not go back to a moving one
@@ -219,13 +220,13 @@ def store_page(db: DbSession, session_id: int, page: dict, final: dict | None = 
                 last = db.scalar(
                     select(SessionTick.line).where(SessionTick.session_id == s.id).order_by(SessionTick.seq.desc())
                 )
-                last_state = last.split(",", 3)[2] if last else page.get("state")
+                last_state = wire.log_head(last)[1] if last else page.get("state")
             if final is not None:
                 last_state = final.get("state") or last_state
                 s.fault = final.get("fault")
             if s.outcome == INTERRUPTED:  # the core came back: its closed log says how the session ended
                 s.record_note = None
-            s.state = s.outcome = last_state
+            s.state = s.outcome = last_state or s.state  # no line and no state in the page: the one recorded
             s.ended_at = utcnow()
             s.record_complete = True
             more = False

@@ -30,7 +30,7 @@ def list_users(session: Session, skip: int, limit: int) -> tuple[list[User], int
     return list(session.scalars(select(User).order_by(User.id).offset(skip).limit(limit)).all()), count
 
 
-def create_user(session: Session, actor: User | None, name: str, role: str, password: str) -> User:
+def create_user(session: Session, actor: audit.Actor | None, name: str, role: str, password: str) -> User:
     """A new account; ``actor`` None means the command line. Raises Conflict on a taken name."""
     if role not in ROLES:
         raise ValueError(f"role must be one of {', '.join(ROLES)}, got {role!r}")
@@ -48,7 +48,9 @@ def create_user(session: Session, actor: User | None, name: str, role: str, pass
     return user
 
 
-def update_user(session: Session, actor: User, user_id: int, changes: dict, actor_token: str | None = None) -> User:
+def update_user(
+    session: Session, actor: audit.Actor, user_id: int, changes: dict, actor_token: str | None = None
+) -> User:
     """Change role, active and/or password. A new password, a new role or a deactivation revokes the
     account's tokens at once, but for ``actor_token`` (the digest of the token making the change) when the
     actor changes its own account. Conflict when it would leave no active admin."""
@@ -114,7 +116,7 @@ def record_failed_login(session: Session, name: str, client: str, reason: str) -
     session.commit()
 
 
-def logout(session: Session, user: User, token: str) -> None:
+def logout(session: Session, user: audit.Actor, token: str) -> None:
     """Revoke ``token`` (deleting its row). Audited as ``logout``."""
     session.execute(
         delete(ApiToken).where(ApiToken.token_hash == security.token_digest(token), ApiToken.user_id == user.id)

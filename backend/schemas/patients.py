@@ -67,7 +67,7 @@ class PatientPublic(BaseModel):
     updated_at: datetime
     archived_at: datetime | None
 
-    @computed_field
+    @computed_field  # type: ignore[prop-decorator]  # pydantic's documented idiom; mypy refuses any decorated property
     @property
     def archived(self) -> bool:
         return self.archived_at is not None

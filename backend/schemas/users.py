@@ -17,8 +17,8 @@ _POLICY = f"at least {MIN_LENGTH} characters, two kinds or more, no control char
 Password = Field(max_length=MAX_LENGTH, description=_POLICY)  # the policy's rules in its order, length too
 
 
-def _check_password(v: str | None) -> str | None:
-    if v is not None and (problem := password_policy.problem(v)):
+def _check_password(v: str) -> str:
+    if problem := password_policy.problem(v):
         raise ValueError(problem)
     return v
 
@@ -49,7 +49,7 @@ class UserUpdate(BaseModel):
     @field_validator("password")
     @classmethod
     def _policy(cls, v: str | None) -> str | None:
-        return _check_password(v)
+        return None if v is None else _check_password(v)
 
 
 class UserPublic(BaseModel):

@@ -18,7 +18,14 @@ from backend.deps import ReaderUser, SessionDep, TherapistUser, in_thread
 from backend.plot_points import PlotCache
 from backend.profile_cache import ProfileCache
 from backend.schemas.common import DB_INT_MAX, Id
-from backend.schemas.profiles import ProfileCheck, ProfilePlot, ProfilePublic, ProfilesPublic, ProfileTable
+from backend.schemas.profiles import (
+    Feasibility,
+    ProfileCheck,
+    ProfilePlot,
+    ProfilePublic,
+    ProfilesPublic,
+    ProfileTable,
+)
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS
 from db.models import Profile
 
@@ -48,7 +55,7 @@ def public(p: Profile | Row, has_force: bool) -> ProfilePublic:
         duration_s=crud.duration_s(p),
         dt_s=p.dt_s,
         has_force=has_force,
-        feasibility=feas.complete(p.feasibility, p.dt_s),
+        feasibility=Feasibility.model_validate(feas.complete(p.feasibility, p.dt_s)),
         created_by=p.created_by,
         created_at=p.created_at,
         retired_at=p.retired_at,
@@ -65,10 +72,12 @@ def _page(
     retired: bool,
 ) -> ProfilesPublic:
     ids, count = crud.list_profiles(conn, name, patient_id, skip, limit, retired)
-    if missing := [i for i in ids if cache.get(i) is None]:
+    found = {i: p for i in ids if (p := cache.get(i)) is not None}
+    if missing := [i for i in ids if i not in found]:
         for row in crud.describe_profiles(conn, missing):
-            cache.put(public(row, row.has_force))
-    return ProfilesPublic(data=[cache.get(i) for i in ids], count=count)
+            found[row.id] = described = public(row, row.has_force)
+            cache.put(described)  # the page is built from ``found``: an eviction meanwhile loses nothing
+    return ProfilesPublic(data=[found[i] for i in ids], count=count)
 
 
 def _one(conn: Connection, profile_id: int) -> ProfilePublic:
@@ -123,8 +132,8 @@ def _check(position_raw: bytes, force_raw: bytes | None, dt_s: float) -> Profile
         dt_s=dt_s,
         duration_s=(len(y) - 1) * dt_s,
         has_force=f is not None,
-        feasibility=report,
-        plot=crud.plot_tables(y, f, dt_s, report["singular_rows"]),
+        feasibility=Feasibility.model_validate(report),
+        plot=ProfilePlot.model_validate(crud.plot_tables(y, f, dt_s, report["singular_rows"])),
     )
 
 
@@ -175,5 +184,5 @@ def get_table(
 @router.get("/{profile_id}/plot")
 def get_plot(request: Request, session: SessionDep, _: ReaderUser, profile_id: Id) -> ProfilePlot:
     """Every series cut to at most 2000 points, each bucket's min and max kept (``backend.plot_points``)."""
-    cache: PlotCache = request.app.state.plot_cache
+    cache: PlotCache[ProfilePlot] = request.app.state.plot_cache
     return cache.get_or_make(profile_id, lambda: ProfilePlot(**crud.plot(crud.get_profile(session, profile_id))))

@@ -8,7 +8,8 @@ no database connection and ends within TOKEN_RECHECK_S (plus one period) of the 
 
 from __future__ import annotations
 
-import json
+import logging
+import math
 import time
 from collections.abc import AsyncIterator
 from typing import Annotated
@@ -23,6 +24,8 @@ from backend.deps import ReaderUser, bearer_token
 from backend.security import token_digest
 from controlcore import wire
 from db.models import Schedule, Session
+
+log = logging.getLogger("genu.robots")
 
 router = APIRouter(prefix="/robots", tags=["robots"])
 
@@ -45,13 +48,15 @@ def known_robot(request: Request, robot: RobotId) -> str:
 KnownRobot = Annotated[str, Depends(known_robot)]
 
 
-def _reader(request: Request, token: str | None) -> None:
+def _reader(request: Request, token: str | None) -> str:
+    """The request's token, checked; HTTPException 401 without a valid one."""
     if not token:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "not authenticated: send Authorization: Bearer <token>")
     with request.app.state.sessionmaker() as db:
         user = user_for_token(db, token)
         if user is None:
             raise HTTPException(status.HTTP_401_UNAUTHORIZED, "token: invalid or expired, log in again")
+    return token
 
 
 def _token_valid(request: Request, digest: str) -> bool:
@@ -71,8 +76,8 @@ def _duration_s(request: Request, session_key: str) -> float | None:
 
 @router.get("/{robot}/live", response_class=StreamingResponse)
 async def live(request: Request, robot: RobotId, token: Annotated[str | None, Depends(bearer_token)]):
-    """The core's state messages (``controlcore.wire.state_message``) plus ``time_left_s``, as SSE."""
-    await anyio.to_thread.run_sync(_reader, request, token)
+    """The core's state messages (``controlcore.wire.StateMessage``) plus ``time_left_s``, as SSE."""
+    checked = await anyio.to_thread.run_sync(_reader, request, token)
     feed = request.app.state.core_link.live(known_robot(request, robot))
 
     async def encoded(count: int, payload: bytes) -> str:
@@ -80,18 +85,25 @@ async def live(request: Request, robot: RobotId, token: Annotated[str | None, De
         (50 streams each decoding and encoding every message cost the event loop 50 times the work)."""
         if feed.event is not None and feed.event[0] == count:
             return feed.event[1]
-        msg = json.loads(payload)
-        key = msg.get("session")
+        try:
+            msg = wire.StateMessage.from_json(payload)
+        except wire.WireError as exc:  # not a schema-1 state message: nothing is sent, the view goes stale
+            if feed.event is None or feed.event[1]:  # said once per run of refused messages
+                log.warning("robot %s: state message refused: %s", robot, exc)
+            feed.event = (count, "")
+            return ""
+        key = msg.session
         if key and key not in feed.durations:
             feed.durations[key] = await anyio.to_thread.run_sync(_duration_s, request, key)
         total = feed.durations.get(key) if key else None
-        progress = msg.get("progress") or 0.0
-        msg["time_left_s"] = None if total is None else max(0.0, total * (1.0 - progress))
-        text = f"data: {json.dumps(msg, separators=(',', ':'))}\n\n"
+        progress = msg.progress if math.isfinite(msg.progress) else 0.0
+        event = msg.to_dict()
+        event["time_left_s"] = None if total is None else max(0.0, total * (1.0 - progress))
+        text = f"data: {wire.encode(event).decode()}\n\n"
         feed.event = (count, text)
         return text
 
-    digest = token_digest(token)  # set: _reader refused a request without one
+    digest = token_digest(checked)
 
     async def events() -> AsyncIterator[str]:
         last = 0
@@ -106,7 +118,8 @@ async def live(request: Request, robot: RobotId, token: Annotated[str | None, De
             payload, count, _ = feed.latest()
             if payload is not None and count != last:
                 last, quiet_s = count, 0.0
-                yield await encoded(count, payload)
+                if text := await encoded(count, payload):
+                    yield text
             else:
                 quiet_s += period
                 if quiet_s >= KEEPALIVE_S:

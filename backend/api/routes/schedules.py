@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from datetime import datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Query, Request, status
@@ -21,8 +22,19 @@ _FIELDS = tuple(SchedulePublic.model_fields)
 _PAGE = TypeAdapter(list[SchedulePublic])
 
 
-def _page(conn: Connection, *filters: object) -> SchedulesPublic:
-    rows, count = crud.list_schedules(conn, *filters, fields=_FIELDS)
+def _page(
+    conn: Connection,
+    patient_id: int | None,
+    robot: str | None,
+    start_from: datetime | None,
+    start_to: datetime | None,
+    cancelled: bool,
+    skip: int,
+    limit: int,
+) -> SchedulesPublic:
+    rows, count = crud.list_schedules(
+        conn, patient_id, robot, start_from, start_to, cancelled, skip, limit, fields=_FIELDS
+    )
     return SchedulesPublic(data=_PAGE.validate_python(rows), count=count)
 
 
