@@ -101,6 +101,8 @@ class Rehearsals:
             "evader": evader,
             "seed": seed,
         }
+        if self._closed:
+            raise Busy("the clinic service is shutting down: no new rehearsal")
         proc = subprocess.Popen(
             [sys.executable, "-m", WORKER],
             stdin=subprocess.PIPE,
@@ -121,6 +123,9 @@ class Rehearsals:
                 raise ValueError(answer["refused"])
             raise RuntimeError(f"the rehearsal worker did not start (exit code {proc.returncode})")
         with self._lock:
+            if self._closed:  # closed while the worker started: it must not outlive the service
+                _end(proc)
+                raise Busy("the clinic service is shutting down: no new rehearsal")
             job = Rehearsal(next(self._ids), profile_id, patient, evader, seed)
             self._jobs[job.id] = job
             self._procs[job.id] = proc

@@ -39,7 +39,7 @@ from _api import free_port, login, running_api, token
 from _record import record
 from bench_export import store_session, tick_lines
 
-from controlcore.profiles import lab_table
+from controlcore.tables import lab_table
 
 ROBOT = "benchbot"
 GOAL_P99_S = 0.100

@@ -12,7 +12,8 @@ import pytest
 from controlcore import kinematics
 from controlcore import motion_limits as ml
 from controlcore.kinematics import LAB_START_POSE, forward_kinematics_table
-from controlcore.profiles import FORCE_COLUMNS, read_table
+from controlcore.profiles import FORCE_COLUMNS
+from controlcore.tables import read_table
 
 DT = 0.01
 Y0 = np.array(LAB_START_POSE)
