@@ -212,7 +212,7 @@ def test_the_router_config_is_valid_for_zenoh_and_matches_the_compose_file(servi
 def test_every_genu_service_joins_zenoh_as_its_own_identity(raw, services):
     files = {name: spec["file"] for name, spec in raw["secrets"].items()}
     assert set(files) == {"zenoh_users", "zenoh_backend", "zenoh_core", "zenoh_viewer"}
-    folder = interpolate(raw, {})["secrets"]["zenoh_users"]["file"].rsplit("/", 1)[0]
+    folder = interpolate(raw["secrets"], {})["zenoh_users"]["file"].rsplit("/", 1)[0]
     assert folder == "./deploy/secrets" and all(f.endswith(n.removeprefix("zenoh_")) for n, f in files.items())
     assert services["backend"]["environment"]["GENU_ZENOH_CREDENTIALS"] == "/run/secrets/zenoh_backend"
     for name, ident in (("backend", "backend"), ("viewer", "viewer"), *((c, "core") for c in CORES)):
