@@ -40,7 +40,7 @@ def test_a_killed_core_s_session_is_interrupted_within_2_s_on_the_live_page_and_
             tab.on("pageerror", lambda exc: errors.append(str(exc)))
             tab.goto(f"{clinic.backend.url}/#/login")
             tab.fill("#login-username", "thera")
-            tab.fill("#login-password", "secret-pass")
+            tab.fill("#login-password", "secret-pass-word")
             tab.press("#login-password", "Enter")
             expect(tab).not_to_have_url(re.compile(r"#/login$"))
             tab.goto(f"{clinic.backend.url}/#/live/{s['id']}")
