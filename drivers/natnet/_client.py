@@ -57,7 +57,7 @@ Y_UP_TO_F: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 0.0,
 IDENTITY3: tuple[tuple[float, float, float], ...] = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
-def _floats(value: object, name: str) -> Array:
+def _float_array(value: object, name: str) -> Array:
     try:
         return np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -148,10 +148,10 @@ class NatNetConfig:
 
     def __post_init__(self) -> None:
         for name in ("world_to_fixed_rotation", "body_in_mobile_rotation"):
-            r = _rotation(_floats(getattr(self, name), name), name)
+            r = _rotation(_float_array(getattr(self, name), name), name)
             object.__setattr__(self, name, tuple(tuple(float(v) for v in row) for row in r))
         for name in ("world_to_fixed_translation_m", "pivot_to_om_m"):
-            v = _vector3(_floats(getattr(self, name), name), name)
+            v = _vector3(_float_array(getattr(self, name), name), name)
             object.__setattr__(self, name, tuple(float(x) for x in v))
         _ipv4(self.server_address, "server_address")
         _ipv4(self.local_address, "local_address")

@@ -92,7 +92,7 @@ class SimRobot:
         self._pose = PoseSample(0.0, self._plant.y.copy())
         self.faults = SimFaults()
         self._q_target: Array | None = None
-        self._q_target_floats = [0.0] * 4
+        self._q_target_list = [0.0] * 4
         self._wrench_last: WrenchSample | None = None
         self._w_patient = [0.0, 0.0, 0.0, 0.0]
         self._sample_mocap()
@@ -139,7 +139,7 @@ class SimRobot:
         # The drives' own position loop, at the plant rate: PD on the lengths, saturated like any command.
         (q0, q1, q2, q3), jd = self._plant.kinematics()
         v0, v1, v2, v3 = self._plant._v
-        t0, t1, t2, t3 = self._q_target_floats
+        t0, t1, t2, t3 = self._q_target_list
         kp, kd, limit = self.config.drive_kp_n_per_m, self.config.drive_kd_n_s_per_m, self.config.plant.tau_max_n
         tau = []
         for t, q, (j0, j1, j2, j3) in ((t0, q0, jd[0]), (t1, q1, jd[1]), (t2, q2, jd[2]), (t3, q3, jd[3])):
@@ -248,7 +248,7 @@ class SimRobot:
         target = np.clip(q, geom.q_min, geom.q_max)
         if self._enabled:
             self._q_target = target
-            self._q_target_floats = target.tolist()
+            self._q_target_list = target.tolist()
         return target
 
     def enable(self) -> None:
