@@ -53,6 +53,7 @@ class ControllerConfig:
     lookahead_steps: int = 1  # horizon of the direction choice [periods]
     admittance_enabled: bool = True
     sing_pin_enabled: bool = True
+    stop_margin: float = 0.05  # while stopping, the evader aims this fraction above both thresholds
     gain_adm: Vec4 = (0.004, 0.002, 0.04, 0.04)  # m/N, m/N, rad/(N·m), rad/(N·m)
     settling_adm_s: Vec4 = (4.0, 2.0, 4.0, 4.0)
     pdg: PDGGains = field(default_factory=PDGGains)
@@ -70,6 +71,8 @@ class ControllerConfig:
             raise ValueError("design_rule must be 'exact' or 'paper'")
         if not (1 <= self.lookahead_steps <= 1000):
             raise ValueError("lookahead_steps must be between 1 and 1000 periods")
+        if not (0.0 <= self.stop_margin <= 0.5):
+            raise ValueError("stop_margin must be a fraction between 0 and 0.5")
         if len(self.gain_adm) != 4 or not all(math.isfinite(g) and g > 0.0 for g in self.gain_adm):
             raise ValueError("gain_adm must be 4 positive gains")
         if len(self.settling_adm_s) != 4 or not all(
@@ -203,8 +206,11 @@ class Controller:
         """The profile's pose at the row the phase has reached (what the exercise asks for now)."""
         return self.y_demo[self.row]
 
-    def update(self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False) -> TickOutput:
-        """The loop's step: ``tick`` (or ``hold``), checked, and never raising.
+    def update(
+        self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False, stopping: bool = False
+    ) -> TickOutput:
+        """The loop's step: ``tick`` (or ``hold``), checked, and never raising.  ``stopping``: the loop is
+        bringing the exercise to rest, and the evader aims ``stop_margin`` outside the singular band.
 
         A period that is not the controller's, an exception or a command that is not finite comes back as
         a TickOutput whose ``status`` says why, with zero forces: the loop brakes and faults on it.
@@ -212,6 +218,7 @@ class Controller:
         if abs(dt - self.config.dt_s) > 1e-9:
             return self._failed(m, f"the loop's period {dt:g} s is not the controller's dt_s {self.config.dt_s:g} s")
         try:
+            self.evader.set_margin(1.0 + self.config.stop_margin if stopping else 1.0)
             out = self.hold(m) if hold else self.tick(m, rate)
         except Exception as exc:  # the hot path must not raise into the loop: its fault names the cause
             return self._failed(m, f"internal error in the controller: {type(exc).__name__}: {exc}")
@@ -265,7 +272,8 @@ class Controller:
         ind, jd = pose_indices(*kin), kin[1]
         # e_F = F_ref - F_meas (eq. 14), F_meas the robot's wrench on the patient: minus the reading
         f_meas, e_f = _kernels.force_error(self.force.reference(self.dmp.x).tolist(), m.wrench.tolist(), y[2], y[3])
-        singular = ind.omega_min_deg < cfg.evader.omega_lim_deg or abs(ind.det_jd) < cfg.evader.det_lim
+        k = self.evader.margin
+        singular = ind.omega_min_deg < k * cfg.evader.omega_lim_deg or abs(ind.det_jd) < k * cfg.evader.det_lim
         sing_pin = cfg.sing_pin_enabled and singular
         if cfg.admittance_enabled:
             f_h = self.admittance.step(e_f, sing_pin)  # eq. 28

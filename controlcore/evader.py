@@ -17,6 +17,10 @@ both are above, every limb's force is its integral action with its last directio
 Decisions where the paper is silent: the PID magnitude is clamped at >= 0 (a negative P + D would turn
 the remembered direction round, and after exit the integrators would pull towards the singularity);
 the derivative is the backward difference of e over one period.
+
+While the loop stops an exercise (controlcore.loop), ``margin`` > 1 raises both limits by that factor: at
+the limit itself the evader holds Omega_min where the measurement's noise decides which side the brakes
+close on, so a stop aims a little outside the band instead.
 """
 
 from __future__ import annotations
@@ -72,6 +76,7 @@ class Evader:
     def __init__(self, params: EvaderParams | None = None) -> None:
         self.p = p = params or EvaderParams()
         self._gains = (float(p.kp), float(p.kd), float(p.ki), float(p.dt_s))
+        self.margin = 1.0
         self.reset()
 
     def reset(self) -> None:
@@ -102,8 +107,15 @@ class Evader:
         return np.array(self._dirs)
 
     def errors(self, omega_min_deg: float, det_jd: float) -> tuple[float, float]:
-        """(e_Omega, e_J) of eqs. 19 and 21; positive below the limits."""
-        return 1.0 - omega_min_deg / self.p.omega_lim_deg, 1.0 - abs(det_jd) / self.p.det_lim
+        """(e_Omega, e_J) of eqs. 19 and 21; positive below the limits (times ``margin``)."""
+        k = self.margin
+        return 1.0 - omega_min_deg / (k * self.p.omega_lim_deg), 1.0 - abs(det_jd) / (k * self.p.det_lim)
+
+    def set_margin(self, margin: float) -> None:
+        """Raise both limits by ``margin`` (1: the paper's limits); the next derivative restarts from 0."""
+        if margin != self.margin:
+            self.margin = margin
+            self._e_prev = None
 
     def update(self, omega_min_deg: float, pair: tuple[int, int], det_jd: float, score: Score) -> list[float]:
         """One period; returns f_C_eva (4 floats) in joint space [N].

@@ -63,6 +63,9 @@ Array = NDArray[np.float64]
 STOP_RAMP_S = 1.0  # the phase slows from full speed to a halt over this time on "stop"
 STOP_REST_M_S = 1e-4  # then the reference is at rest when its speed is below this [m/s]
 STOP_SETTLE_S = 2.0  # ... or the brakes close this long after the ramp whatever the reference does
+# ... but never inside the singular band: the evader pushes out at zero phase rate, for at most this long
+# after the ramp before the loop faults, braked where it is, saying so
+STOP_SINGULAR_S = 10.0
 
 
 class RunState(StrEnum):
@@ -247,7 +250,9 @@ class LoopController(Protocol):
     @property
     def tau_max_n(self) -> float: ...
     def start(self, q_meas: Array) -> None: ...
-    def update(self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False) -> TickOutput: ...
+    def update(
+        self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False, stopping: bool = False
+    ) -> TickOutput: ...
 
 
 class ApproachPlanner(Protocol):
@@ -465,7 +470,7 @@ class Loop:
             out = ctrl.update(m, dt, hold=True)
         elif state == RunState.STOPPING:
             self._stop_rate = max(0.0, self._stop_rate - dt / STOP_RAMP_S)
-            out = ctrl.update(m, dt, self._stop_rate)
+            out = ctrl.update(m, dt, self._stop_rate, stopping=True)
             self._stop_elapsed += dt
         else:
             out = ctrl.update(m, dt)
@@ -482,7 +487,17 @@ class Loop:
             ind = out.indices
             self._listen(EvaderChange(self.now(), self.session, engaged, ind.pair, ind.omega_min_deg))
         if state == RunState.STOPPING:
-            if self._stop_rate == 0.0 and float(np.abs(out.qd_ref).max()) < STOP_REST_M_S:
+            # the evader (its limits raised by the controller's stop margin) and sing_pin stay on until the
+            # brakes close, and they close only outside the singular band: resting in it would leave the
+            # platform free to move under the patient's force with every actuator locked (sec. V.A)
+            if out.evader_active:
+                if self._stop_elapsed >= STOP_RAMP_S + STOP_SINGULAR_S:
+                    why = (
+                        f"the stop could not leave the singular band within {STOP_SINGULAR_S:g} s: "
+                        f"Omega_min {out.indices.omega_min_deg:.2f} deg, |det J_D| {abs(out.indices.det_jd):.4f}"
+                    )
+                    out.status = why
+            elif self._stop_rate == 0.0 and float(np.abs(out.qd_ref).max()) < STOP_REST_M_S:
                 robot.brake()
                 self._transition(RunState.STOPPED, "stopped at rest along the exercise")
             elif self._stop_elapsed >= STOP_RAMP_S + STOP_SETTLE_S:

@@ -14,6 +14,7 @@ import zenoh
 from controlcore import loop as loop_module
 from controlcore.approach import plan_approach
 from controlcore.controller import Controller, ControllerConfig, Measurement
+from controlcore.kinematics import evaluate_pose
 from controlcore.loop import Loop, RealTimeClock, RunState, SimClock, TickRecord, Transition
 from controlcore.service import CoreService, ServiceConfig, zenoh_config
 from controlcore.tables import lab_table
@@ -179,3 +180,49 @@ def test_a_controller_fault_is_a_status_and_the_loop_faults_on_it():
     loop.run_session()
     assert time.perf_counter() - t0 < 5.0
     assert loop.state == RunState.FAULTED and "dt_s" in loop.fault and robot._plant.braked
+
+
+def _t1_stopped_at(stop_s: float, config: ControllerConfig | None = None, seed: int = 0):
+    """T1 on the simulated clock, ``stop`` at ``stop_s`` in its singular stretch (15-36 s), ticked until the
+    loop has ended; the records of the stop and the robot."""
+    robot = SimRobot(T1[0], PatientSpec(), seed=seed)
+    records: list = []
+    loop = Loop(robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, advance=robot.advance, listener=records.append)
+    robot.tare()
+    assert loop.apply("load", (Controller(T1, None, config), "s-stop")).ok and loop.apply("start").ok
+    loop.clock.start()
+    for _ in range(round(stop_s / 0.01)):
+        loop.step()
+    first = len(records)
+    assert loop.apply("stop").state == RunState.STOPPING
+    for _ in range(2000):
+        if loop.state != RunState.STOPPING:
+            break
+        loop.step()
+    return loop, robot, records[first:]
+
+
+@pytest.mark.parametrize("stop_s", [20.0, 25.0])
+def test_a_stop_in_the_singular_stretch_rests_outside_the_band(stop_s):
+    loop, robot, records = _t1_stopped_at(stop_s)
+    assert loop.state == RunState.STOPPED and loop.fault is None and robot._plant.braked
+    ticks = [r.out for r in records if isinstance(r, TickRecord) and r.out is not None]
+    # the evader went on pushing while the phase halted (it was in the band when the stop began)
+    assert ticks[0].evader_active and np.abs(ticks[-1].f_eva).max() > 1.0
+    assert ticks[-1].phase == pytest.approx(ticks[len(ticks) // 2].phase)  # the exercise itself halted
+    # the brakes closed outside the band: Omega_min at rest over the next half second, with the mocap's noise
+    rest = []
+    for _ in range(50):
+        robot.advance(0.01)
+        rest.append(evaluate_pose(robot.read_pose().y).omega_min_deg)
+    print(f"T1 stopped at {stop_s:g} s: at rest after {len(ticks) * 0.01:.2f} s, Omega_min {min(rest):.3f} deg")
+    assert min(rest) >= 2.0 and abs(evaluate_pose(robot.read_pose().y).det_jd) >= 0.015
+
+
+def test_a_stop_that_cannot_leave_the_singular_band_in_time_faults_saying_so(monkeypatch):
+    monkeypatch.setattr(loop_module, "STOP_SINGULAR_S", 0.5)  # the evader needs about 3 s to push out at 20 s
+    loop, robot, records = _t1_stopped_at(20.0)
+    assert loop.state == RunState.FAULTED and robot._plant.braked
+    assert loop.fault.startswith("the stop could not leave the singular band within 0.5 s: Omega_min ")
+    stopping = [r for r in records if isinstance(r, TickRecord) and r.state == RunState.STOPPING]
+    assert len(stopping) == pytest.approx(100 * (loop_module.STOP_RAMP_S + 0.5), abs=2)

@@ -393,7 +393,9 @@ def test_stop_brakes_even_while_a_patient_keeps_pushing(tmp_path):
         assert c.cmd("stop")["ok"]
         st = c.wait_state("stopped", timeout=10)
         stopping = [s for s in c.states if s["state"] == "stopping"]
-        assert len(stopping) <= 100 * (1.0 + 2.0) + 5  # the ramp plus at most the settle time
-        assert st["fault"] is None and c.robot._plant.braked
+        # the ramp plus the settle time, plus the moment the evader needs to take the leg it pushes into the
+        # singular band back out of it: the brakes never close inside it
+        assert len(stopping) <= 100 * (1.0 + 2.0 + 1.0)
+        assert st["fault"] is None and c.robot._plant.braked and st["omega_min_deg"] >= 2.0
     finally:
         c.close()
