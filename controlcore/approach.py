@@ -16,10 +16,16 @@ the actuator ranges and the 38 deg / 90 deg joint limits (kinematics.within_limi
 indices above the evader's thresholds (Omega_min >= Omega_lim, |det J_D| >= |J_D|_lim, paper sec. V.B):
 the evader is for the exercise, an approach must not need it.  A failed check raises ValueError whose
 sentence names the check and the figure.  Pure: no I/O, numpy only (it runs once at a session's start).
+
+``Approacher`` is the control loop's planner (controlcore.loop.ApproachPlanner): the path's lengths planned
+at ``plan_fraction`` of the speed limits (the drives' tracking and the motion capture's noise ride on top of
+the plan, and the measured speed must stay within the limits), then ``settle_s`` holding the first pose so
+the exercise starts from rest; nothing at all when the robot already stands at the first pose.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -40,7 +46,7 @@ from controlcore.kinematics import (
     within_limits,
 )
 
-__all__ = ["Approach", "ApproachLimits", "plan_approach"]
+__all__ = ["Approach", "ApproachLimits", "Approacher", "plan_approach"]
 
 Array = NDArray[np.float64]
 
@@ -57,8 +63,19 @@ class ApproachLimits:
     max_distance_m: float = 0.15  # |(dxm, dzm)|
     max_angle_rad: float = math.radians(30.0)  # |dtheta|, |dpsi| each
     min_duration_s: float = 1.0
+    # Approacher only: the robot already stands at the first pose within these [m, rad] (no approach) ...
+    at_pose_m: float = 0.0005
+    at_pose_rad: float = math.radians(0.2)
+    settle_s: float = 0.3  # ... else it holds the first pose this long before the exercise [s]
+    plan_fraction: float = 0.85  # and plans at this fraction of the speed limits
 
     def __post_init__(self) -> None:
+        if not (0.1 <= self.plan_fraction <= 1.0):
+            raise ValueError("approach limit plan_fraction must be between 0.1 and 1")
+        for name in ("at_pose_m", "at_pose_rad", "settle_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"approach limit {name} must be finite and >= 0")
         for name in ("speed_m_s", "speed_rad_s", "max_distance_m", "max_angle_rad"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
@@ -169,3 +186,29 @@ def plan_approach(
     lengths = inverse_kinematics(poses, geom)
     length_rates = np.einsum("nij,nj->ni", jacobian(poses, geom), rates)
     return Approach(t, poses, rates, lengths, length_rates, float(om[k]), float(det[j]))
+
+
+class Approacher:
+    """The loop's approach planner: ``(y_from, y_to, dt_s) -> (N, 4)`` actuator lengths, one per tick, from
+    the first step after the measured pose to the end of the settle; (0, 4) when already at ``y_to``.
+    Raises plan_approach's ValueError when the path fails a check."""
+
+    def __init__(
+        self,
+        limits: ApproachLimits | None = None,
+        thresholds: EvaderParams | None = None,
+        geom: Geometry = PAPER_GEOMETRY,
+    ) -> None:
+        self.limits = lim = limits or ApproachLimits()
+        self.thresholds = thresholds
+        self.geom = geom
+        k = lim.plan_fraction
+        self._plan = dataclasses.replace(lim, speed_m_s=k * lim.speed_m_s, speed_rad_s=k * lim.speed_rad_s)
+
+    def __call__(self, y_from: ArrayLike, y_to: ArrayLike, dt_s: float) -> Array:
+        lim = self.limits
+        d = np.abs(np.asarray(y_to, dtype=float) - np.asarray(y_from, dtype=float))
+        if max(d[0], d[1]) <= lim.at_pose_m and max(d[2], d[3]) <= lim.at_pose_rad:
+            return np.empty((0, 4))
+        q = plan_approach(y_from, y_to, dt_s, self._plan, self.thresholds, self.geom).lengths
+        return np.vstack([q[1:], np.repeat(q[-1:], round(lim.settle_s / dt_s), axis=0)])

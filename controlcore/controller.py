@@ -239,6 +239,20 @@ class Controller:
             zero, self._q_hold, zero, ind, zero, zero, zero, zero, False, False, self.phase, self.progress, why
         )
 
+    def follow(self, m: Measurement, q_ref: Array, qd_ref: Array) -> TickOutput:
+        """PD+G on a given joint reference (the loop's approach), checked like ``update`` and never raising;
+        the DMP, its phase and every coupling stay as ``start`` left them."""
+        try:
+            ind = evaluate_pose(m.y, self.config.geom)
+            tau = self.pdg.command(q_ref, qd_ref, m.q, m.y, ind.jd)
+        except Exception as exc:
+            return self._failed(m, f"internal error in the controller: {type(exc).__name__}: {exc}")
+        if not np.all(np.isfinite(tau)):
+            return self._failed(m, "the controller's actuator command is not finite")
+        zero = np.zeros(4)
+        f_meas = -platform_wrench_to_pose(m.wrench, m.y)
+        return TickOutput(tau, q_ref, qd_ref, ind, zero, zero, zero, f_meas, False, False, self.dmp.x, 0.0)
+
     def hold(self, m: Measurement) -> TickOutput:
         """Pause: PD+G on the last reference at zero velocity; the phase and every coupling state frozen."""
         ind = evaluate_pose(m.y, self.config.geom)

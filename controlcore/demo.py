@@ -17,6 +17,7 @@ from typing import TextIO
 import numpy as np
 from numpy.typing import NDArray
 
+from controlcore.approach import Approacher
 from controlcore.controller import Controller, ControllerConfig, TickOutput
 from controlcore.interfaces import Robot
 from controlcore.loop import Loop, Record, RunState, SimClock, TickRecord, Transition
@@ -62,7 +63,7 @@ def run_demo(
     def listen(rec: Record) -> None:
         if type(rec) is Transition and rec.to == RunState.FAULTED:
             ended.append(rec.text)
-        if type(rec) is not TickRecord or rec.out is None:
+        if type(rec) is not TickRecord or rec.out is None or rec.state is RunState.APPROACHING:
             return
         res, k = rec.out, int(seen["k"])
         dev = float(np.abs(rec.q - controller.q_demo[min(k, controller.rows - 1)]).max())
@@ -75,7 +76,9 @@ def run_demo(
             out.flush()
         seen["k"] = k + 1
 
-    loop = Loop(robot, dt, SimClock(dt, speed), now=now, advance=advance, listener=listen, end_ticks=1)
+    loop = Loop(
+        robot, dt, SimClock(dt, speed), now=now, advance=advance, listener=listen, end_ticks=1, approach=Approacher()
+    )
     robot.tare()
     start = time.perf_counter()
     for verb, arg in (("load", (controller, "demo")), ("start", None)):

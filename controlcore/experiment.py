@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from controlcore.approach import Approacher
 from controlcore.controller import Controller
 from controlcore.figures import write_figures
 from controlcore.interfaces import Robot
-from controlcore.loop import Loop, Record, RunState, SimClock, TickRecord, Transition
+from controlcore.loop import ApproachPlanner, Loop, Record, RunState, SimClock, TickRecord, Transition
 from controlcore.safety import SafetyLimits
 from controlcore.trace import TRACE_COLUMNS, Trace
 
@@ -38,8 +39,12 @@ def run(
     on_record: Callable[[Record], None] | None = None,
     limits: SafetyLimits | None = None,
     session: str = "experiment",
+    approach: ApproachPlanner | None = None,
 ) -> Trace:
     """Tare, load, start and run ``controller`` through its profile on the simulated clock.
+
+    The start approaches the profile's first pose as the core's does (``approach``, controlcore.approach.
+    Approacher by default: nothing when the robot stands there already); the trace is the exercise's ticks.
 
     ``now`` is the robot's clock [s] and ``advance`` moves it on by one period; ``on_tick(k, rows)`` follows
     the progress and ``on_record`` sees every record of the loop (as the core's telemetry does).
@@ -55,7 +60,7 @@ def run(
     def listen(rec: Record) -> None:
         if type(rec) is TickRecord:
             out = rec.out
-            if out is not None:
+            if out is not None and rec.state is not RunState.APPROACHING:
                 ind = out.indices
                 keep(
                     (
@@ -80,7 +85,10 @@ def run(
         if on_record is not None:
             on_record(rec)
 
-    loop = Loop(robot, dt, SimClock(dt), now=now, advance=advance, limits=limits, listener=listen, end_ticks=1)
+    loop = Loop(
+        robot, dt, SimClock(dt), now=now, advance=advance, limits=limits, listener=listen, end_ticks=1,
+        approach=approach or Approacher(),
+    )  # fmt: skip
     robot.tare()
     start = time.perf_counter()
     for verb, arg in (("load", (controller, session)), ("start", None)):

@@ -11,9 +11,12 @@ listener, and a ``Transition``, ``EvaderChange``, ``SessionOpened`` or ``Session
 
 States (``RunState``): idle -> loaded -> [approaching ->] running <-> paused -> stopping -> stopped;
 running -> finished; any moving state -> faulted on a watchdog or a controller fault; any -> stopped on
-e-stop.  ``approaching`` runs only with an approach planner (a checked path from the measured lengths to
-the profile's first ones); without one, start goes straight to running.  A load is accepted again from
-idle, loaded, finished, stopped and faulted.
+e-stop.  ``approaching`` runs only with an approach planner (a checked path from the measured pose to the
+profile's first one) and a robot not yet at that pose; else start goes straight to running.  The approach's
+ticks track the planned lengths with the controller's PD+G (``follow``), under the same watchdogs, and
+are recorded like the exercise's; pause holds the path, stop ramps its pace down to rest (as it ramps the
+exercise's phase).  At its end the exercise starts from rest where the robot stands.  A load is accepted
+again from idle, loaded, finished, stopped and faulted.
 
 Threads: ``run`` (the loop's own thread) is the only caller of ``tick``; other threads use ``request``
 (applied at the next tick boundary, the state machine's only door), ``estop`` (applied within
@@ -27,7 +30,7 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
@@ -250,6 +253,7 @@ class LoopController(Protocol):
     @property
     def tau_max_n(self) -> float: ...
     def start(self, q_meas: Array) -> None: ...
+    def follow(self, m: Measurement, q_ref: Array, qd_ref: Array) -> TickOutput: ...
     def update(
         self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False, stopping: bool = False
     ) -> TickOutput: ...
@@ -258,8 +262,8 @@ class LoopController(Protocol):
 class ApproachPlanner(Protocol):
     def __call__(self, y_from: Array, y_to: Array, dt_s: float) -> Iterable[Array]:
         """Per tick, the actuator lengths to servo to, from the measured pose ``y_from`` to the profile's first
-        pose ``y_to``; checked and speed-limited (e.g. ``approach.plan_approach(...).lengths``).  Raises
-        ValueError naming the check a path fails: the start is then refused with that sentence."""
+        pose ``y_to``, none when the robot is already there; checked and speed-limited (controlcore.approach.
+        Approacher).  Raises ValueError naming the check a path fails: the start is then refused with it."""
         ...
 
 
@@ -309,7 +313,8 @@ class Loop:
         self._estop_at: float | None = None
         self._estop_ack = threading.Event()
         self._safe_stop: str | None = None
-        self._path: Iterator[Array] | None = None
+        self._path: Array | None = None  # the approach's lengths, row 0 the measured ones
+        self._path_at = 0.0  # the row (fractional while the pace ramps down) last commanded
         self._stop_rate = 1.0
         self._stop_elapsed = 0.0
         self._evader_was = False
@@ -427,12 +432,10 @@ class Loop:
         if state in MOVING and ctrl is not None:
             fault = self._watchdog.check(now, q, pose, wrench, self._last_tau, self._last_omega) or robot.fault()
             if fault is None:
-                if state == RunState.APPROACHING:
-                    fault = self._approach_tick(q, pose.y)
-                else:
-                    out = self._control(ctrl, state, Measurement(q, pose.y, wrench.wrench))
-                    if out is not None and out.status is not None:
-                        fault, out = out.status, None
+                m = Measurement(q, pose.y, wrench.wrench)
+                out = self._control(ctrl, state, m) if self._path is None else self._approach_tick(ctrl, state, m)
+                if out is not None and out.status is not None:
+                    fault, out = out.status, None
             if fault is not None:
                 robot.brake()
                 self.fault = fault
@@ -511,16 +514,32 @@ class Loop:
             self._past_end += 1
         return out
 
-    def _approach_tick(self, q: Array, y: Array) -> str | None:
-        """Approaching: servo along the planner's path; at its end, start the exercise from where it stands."""
-        assert self._path is not None and self.controller is not None
-        target = next(self._path, None)
-        if target is None:
+    def _approach_tick(self, ctrl: LoopController, state: RunState, m: Measurement) -> TickOutput | None:
+        """Approaching (or paused or stopping on the way): PD+G along the planned lengths; the tick after
+        the last one starts the exercise from where the robot stands and runs its first control tick."""
+        path, dt = self._path, self.dt_s
+        assert path is not None
+        last = len(path) - 1
+        if state == RunState.APPROACHING and self._path_at >= last:
             self._path = None
-            self._begin_running(q, y, "approach done: exercise started")
-            return None
-        self.robot.command_position(target)
-        return None
+            self._begin_running(m.q, m.y, "approach done: exercise started")
+            return self._control(ctrl, RunState.RUNNING, m)
+        if state == RunState.STOPPING:
+            rate = self._stop_rate = max(0.0, self._stop_rate - dt / STOP_RAMP_S)
+        else:
+            rate = 0.0 if state == RunState.PAUSED else 1.0
+        at = self._path_at = min(self._path_at + rate, last)
+        i = min(int(at), last - 1)
+        step = path[i + 1] - path[i]
+        out = ctrl.follow(m, path[i] + (at - i) * step, (rate / dt) * step)
+        if out.status is not None:
+            return out
+        self._last_tau = self.robot.command_force(out.tau)
+        self._last_omega = out.indices.omega_min_deg
+        if state == RunState.STOPPING and rate == 0.0:
+            self.robot.brake()
+            self._transition(RunState.STOPPED, "stopped at rest during the approach")
+        return out
 
     # ------------------------------------------------------------ the state machine
     def apply(
@@ -547,6 +566,7 @@ class Loop:
                 return Reply(False, st, f"cannot load while {st.value}: stop the exercise first")
             controller, session = arg
             self.controller, self.session = controller, session
+            self._path = None
             self.fault = None
             self._transition(RunState.LOADED, f"loaded session {session}")
             return Reply(True, self.state, extra={"session": session, "rows": controller.rows})
@@ -561,9 +581,14 @@ class Loop:
             path = None
             if self._approach is not None:
                 try:
-                    path = iter(self._approach(y, self.controller.y_demo[0], self.dt_s))
+                    planned = np.asarray(list(self._approach(y, self.controller.y_demo[0], self.dt_s)), dtype=float)
                 except ValueError as exc:  # no checked path to the first pose: the robot stays where it is
                     return Reply(False, st, f"cannot approach the exercise's first pose: {exc}")
+                if len(planned):
+                    # the plan starts from IK of the motion capture's pose; the encoders' small disagreement
+                    # with it fades out along the path instead of being a step at its first tick
+                    fade = np.linspace(1.0, 0.0, len(planned) + 1)[:, None]
+                    path = np.vstack([q, planned]) + fade * (q - planned[0])
             try:
                 self.robot.enable()
             except Exception as exc:  # the drives refuse: say why, stay loaded
@@ -575,29 +600,26 @@ class Loop:
             self._safe_stop = None
             self._listen(SessionOpened(self.session, now))
             if path is not None:
-                self._path = path
+                self.controller.start(q)  # seeds the PD+G's velocity estimate; the DMP waits at rest
+                self._path, self._path_at = path, 0.0
                 self._transition(RunState.APPROACHING, f"session {self.session}: approaching the first pose")
             else:
                 self._begin_running(q, y, f"session {self.session} started")
             return Reply(True, self.state, extra={"session": self.session})
         if verb == "pause":
-            if st != RunState.RUNNING:
+            if st not in (RunState.RUNNING, RunState.APPROACHING):
                 return Reply(False, st, f"cannot pause while {st.value}")
             self._transition(RunState.PAUSED, "paused")
             return Reply(True, self.state)
         if verb == "resume":
             if st != RunState.PAUSED:
                 return Reply(False, st, f"cannot resume while {st.value}")
-            self._transition(RunState.RUNNING, "resumed")
+            self._transition(RunState.APPROACHING if self._path is not None else RunState.RUNNING, "resumed")
             return Reply(True, self.state)
         if verb == "stop":
-            if st == RunState.APPROACHING:
-                self.robot.brake()  # nothing of the exercise has run: stopping the approach is braking
-                self._transition(RunState.STOPPED, "stopped during the approach")
-                return Reply(True, self.state)
-            if st not in (RunState.RUNNING, RunState.PAUSED):
+            if st not in (RunState.RUNNING, RunState.PAUSED, RunState.APPROACHING):
                 return Reply(False, st, f"nothing to stop while {st.value}")
-            self._begin_stop("stopping along the exercise")
+            self._begin_stop("stopping along the exercise" if self._path is None else "stopping the approach")
             return Reply(True, self.state)
         return Reply(False, st, f"unknown command {verb!r}")
 
@@ -612,13 +634,10 @@ class Loop:
     def _begin_stop(self, text: str, cause: str | None = None) -> None:
         if cause is not None:
             self.fault = cause
-        self._stop_rate = 1.0
+        # a paused approach is at rest already: its stop does not set it moving again
+        self._stop_rate = 0.0 if self._path is not None and self.state == RunState.PAUSED else 1.0
         self._stop_elapsed = 0.0
-        if self.state == RunState.APPROACHING:
-            self.robot.brake()
-            self._transition(RunState.STOPPED, text, cause=cause)
-        else:
-            self._transition(RunState.STOPPING, text, cause=cause)
+        self._transition(RunState.STOPPING, text, cause=cause)
 
     def _apply_estop(self) -> None:
         self.robot.brake()

@@ -38,6 +38,7 @@ import numpy as np
 import zenoh
 
 from controlcore import wire, zenoh_access
+from controlcore.approach import Approacher, ApproachLimits
 from controlcore.controller import Controller, ControllerConfig
 from controlcore.interfaces import Robot
 from controlcore.kinematics import PoseIndices, evaluate_pose
@@ -74,6 +75,7 @@ class ServiceConfig:
     dt_s: float = 0.01
     log_dir: Path = Path("genu-logs")
     safety: SafetyLimits = field(default_factory=SafetyLimits)
+    approach: ApproachLimits = field(default_factory=ApproachLimits)  # every start's path to the first pose
     telemetry_queue: int = 6000  # records: a minute of ticks between the loop and the disk
 
     def __post_init__(self) -> None:
@@ -144,6 +146,7 @@ class CoreService:
             advance=advance,
             limits=config.safety,
             listener=self._emit,
+            approach=Approacher(config.approach),
         )
         self._closing = threading.Event()
         self._threads: list[threading.Thread] = []

@@ -74,7 +74,16 @@ class ProfileTracker:
         self.pdg.reset(q_meas)
         self._at = 0.0
 
-    def update(self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False) -> TickOutput:
+    def follow(self, m: Measurement, q_ref: Array, qd_ref: Array) -> TickOutput:
+        """PD+G on a given joint reference (the loop's approach)."""
+        ind = evaluate_pose(m.y)
+        tau = self.pdg.command(q_ref, qd_ref, m.q, m.y, ind.jd)
+        zero = np.zeros(4)
+        return TickOutput(tau, q_ref, qd_ref, ind, zero, zero, zero, zero, False, False, 1.0, 0.0)
+
+    def update(
+        self, m: Measurement, dt: float, rate: float = 1.0, *, hold: bool = False, stopping: bool = False
+    ) -> TickOutput:
         k = self.row
         zero = np.zeros(4)
         qd_ref = zero if hold else self._qd[k] * rate

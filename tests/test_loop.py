@@ -12,11 +12,12 @@ import pytest
 import zenoh
 
 from controlcore import loop as loop_module
-from controlcore.approach import plan_approach
+from controlcore.approach import Approacher, ApproachLimits, plan_approach
 from controlcore.controller import Controller, ControllerConfig, Measurement
 from controlcore.kinematics import evaluate_pose
 from controlcore.loop import Loop, RealTimeClock, RunState, SimClock, TickRecord, Transition
 from controlcore.service import CoreService, ServiceConfig, zenoh_config
+from controlcore.sessionlog import read_log
 from controlcore.tables import lab_table
 from drivers.sim.driver import SimRobot
 from drivers.sim.patient import PatientSpec
@@ -182,12 +183,15 @@ def test_a_controller_fault_is_a_status_and_the_loop_faults_on_it():
     assert loop.state == RunState.FAULTED and "dt_s" in loop.fault and robot._plant.braked
 
 
-def _t1_stopped_at(stop_s: float, config: ControllerConfig | None = None, seed: int = 0):
+def _t1_stopped_at(stop_s: float, config: ControllerConfig | None = None, approach=None):
     """T1 on the simulated clock, ``stop`` at ``stop_s`` in its singular stretch (15-36 s), ticked until the
-    loop has ended; the records of the stop and the robot."""
-    robot = SimRobot(T1[0], PatientSpec(), seed=seed)
+    loop has ended; the loop, the robot and the records of the stop."""
+    robot = SimRobot(T1[0], PatientSpec(), seed=0)
     records: list = []
-    loop = Loop(robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, advance=robot.advance, listener=records.append)
+    loop = Loop(
+        robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, advance=robot.advance, listener=records.append,
+        approach=approach,
+    )  # fmt: skip
     robot.tare()
     assert loop.apply("load", (Controller(T1, None, config), "s-stop")).ok and loop.apply("start").ok
     loop.clock.start()
@@ -226,3 +230,68 @@ def test_a_stop_that_cannot_leave_the_singular_band_in_time_faults_saying_so(mon
     assert loop.fault.startswith("the stop could not leave the singular band within 0.5 s: Omega_min ")
     stopping = [r for r in records if isinstance(r, TickRecord) and r.state == RunState.STOPPING]
     assert len(stopping) == pytest.approx(100 * (loop_module.STOP_RAMP_S + 0.5), abs=2)
+
+
+T2 = lab_table("T2")
+
+
+def test_t2_started_where_t1_was_stopped_approaches_at_the_speed_limits_first(tmp_path):
+    """The issue's case: T2 loaded and started where a T1 was stopped 20 s in (317 mm/s and 115 deg/s, 427 N
+    in the first ticks without an approach)."""
+    loop, robot, records = _t1_stopped_at(20.0, approach=Approacher())
+    assert loop.state == RunState.STOPPED  # T1's own start was at its first pose: no approach
+    assert not any(isinstance(r, Transition) and r.to == RunState.APPROACHING for r in records)
+    # T2, through the core's own telemetry and log writer, so the approach's rows are in the session log
+    service = CoreService(robot, ServiceConfig(robot="approachbot", log_dir=tmp_path), zenoh.Config())
+    loop._listen = records.append
+    ctrl = Controller(T2[:600])
+    assert loop.apply("load", (ctrl, "s-t2")).ok
+    first = len(records)
+    assert loop.apply("start").state == RunState.APPROACHING
+    for _ in range(3000):
+        loop.step()
+        if loop.state == RunState.RUNNING and ctrl.dmp.n >= 200:
+            break
+    ticks = [r for r in records[first:] if isinstance(r, TickRecord)]
+    approach = [r for r in ticks if r.state == RunState.APPROACHING]
+    assert ticks[len(approach)].state == RunState.RUNNING and all(r.out is not None for r in ticks)
+    # the measured pose's speed over 100 ms windows, the motion capture's noise included (over 50 ms it alone
+    # reaches 0.8 deg/s on theta and psi)
+    y = np.array([r.y for r in approach])
+    speed = np.abs(y[10:] - y[:-10]) / 0.1
+    peak_mm_s, peak_deg_s = 1e3 * speed[:, :2].max(), np.degrees(speed[:, 2:].max())
+    tau = np.abs([r.out.tau for r in ticks])
+    print(
+        f"approach {len(approach) * 0.01:.2f} s: peak {peak_mm_s:.1f} mm/s, {peak_deg_s:.2f} deg/s; max actuator "
+        f"force {tau[: len(approach)].max():.0f} N over it, {tau.max():.0f} N into T2's first 2 s"
+    )
+    assert peak_mm_s <= 20.0 and peak_deg_s <= 5.0
+    assert tau.max() < 150.0  # T2's own ticks stay about the 116 N of the rest of the session
+    # T2's exercise started from rest at its first pose
+    start = ticks[len(approach)]
+    assert np.abs(start.q - ctrl.q_demo[0]).max() < 5e-4 and np.abs(start.out.qd_ref).max() < 2e-3
+    # and the approach is in the session's log, tick by tick, with its state
+    for rec in records[first:]:
+        service._emit(rec)
+    service._telemetry.put(None)
+    service._pub_state = type("Drop", (), {"put": lambda self, _payload: None})()
+    service._telemetry_loop()
+    log = read_log(tmp_path / "s-t2.csv")
+    states = [row[2] for row in log.rows]
+    assert states[: len(approach)] == ["approaching"] * len(approach) and states[len(approach)] == "running"
+    assert [int(row[0]) for row in log.rows] == list(range(len(ticks)))
+
+
+def test_a_start_whose_approach_fails_a_check_is_refused_with_the_reason():
+    robot = SimRobot(T1[0], PatientSpec(), seed=0)
+    loop = Loop(
+        robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, advance=robot.advance,
+        approach=Approacher(ApproachLimits(max_distance_m=0.05)),
+    )  # fmt: skip
+    assert loop.apply("load", (Controller(T2[:300]), "s-far")).ok
+    r = loop.apply("start")
+    assert not r.ok and r.state == RunState.LOADED and robot._plant.braked
+    assert (
+        r.reason
+        == "cannot approach the exercise's first pose: the approach is 90 mm in (xm, zm), beyond the 50 mm bound"
+    )

@@ -20,7 +20,7 @@ from db.models import AuditEntry, Session
 
 router = APIRouter(prefix="/robots", tags=["robots"])
 
-MOVING_STATES = ("running", "paused", "stopping")
+MOVING_STATES = ("approaching", "running", "paused", "stopping")
 """The core's states in which the robot holds or moves the patient's leg (``controlcore.service.MOVING``)."""
 FRESH_S = 1.0  # a state message older than this says nothing about now
 STOPS_PER_WINDOW = 5

@@ -300,9 +300,9 @@ export async function render(view, page, id) {
 
   function setButtons(st) {
     const live = !ended && canWrite();
-    pauseBtn.disabled = !(live && st === "running");
+    pauseBtn.disabled = !(live && (st === "running" || st === "approaching"));
     resumeBtn.disabled = !(live && st === "paused");
-    stopBtn.disabled = !(live && (st === "running" || st === "paused"));
+    stopBtn.disabled = !(live && (st === "running" || st === "paused" || st === "approaching"));
     startBtn.disabled = !(ended && canWrite());
   }
   showState(s.state);
