@@ -222,6 +222,11 @@ def test_pause_resume_estop_are_forwarded_within_100_ms_and_refusals_are_409(sta
     sid = r.json()["id"]
     times = {}
     try:
+        # the robot stands where the last test's session ended, near this profile's first pose: an approach
+        # of a few mm first (paused, it resumes approaching)
+        deadline = time.monotonic() + 10.0
+        while stack.core.state != "running" and time.monotonic() < deadline:
+            time.sleep(0.05)
         time.sleep(0.3)
         for k, (verb, state) in enumerate((("pause", "paused"), ("resume", "running")) * 2):
             r, times[f"{verb} {k}"] = _timed(stack.therapist, f"/sessions/{sid}/{verb}")
@@ -254,7 +259,10 @@ def test_speed_scale_plays_the_profile_resampled_in_time(stack):
     r = stack.therapist.post("/sessions", json={"schedule_id": sched["id"]})
     assert r.status_code == 201, r.text
     done = stack.wait_session(r.json()["id"], lambda x: x["outcome"] is not None)
-    assert done["outcome"] == "finished" and done["ticks_stored"] == 198, done  # one tick per 0.01 s step
+    rows = stack.therapist.get(f"/sessions/{done['id']}/ticks", params={"from": 0, "limit": 10_000}).json()["rows"]
+    exercise = [row for row in rows if row[2] != "approaching"]  # after the approach from the last test's end
+    assert done["outcome"] == "finished" and done["ticks_stored"] == len(rows), done
+    assert len(exercise) == 198 and rows[-1][2] == "finished"  # one tick per 0.01 s step
 
 
 def test_a_robot_without_a_core_is_503_naming_it(stack):
