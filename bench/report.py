@@ -83,6 +83,14 @@ BENCHES = (
         quick_args=("--minutes", "0.5", "--baseline-s", "10"),
         timeout_s=LOOP_MINUTES * 60 + 60 + 300,  # the run, its 60 s default baseline, start-up and margin
     ),
+    # a clinic session's 30 minutes with its log polled as the backend does; --quick: one minute
+    Bench(
+        "bench_long_session",
+        args=("--minutes", "30"),
+        quick_args=("--quick", "--baseline-s", "10"),
+        timeout_s=30 * 60 + 60 + 300,
+        quick_timeout_s=300.0,
+    ),
 )
 
 

@@ -21,6 +21,7 @@ stops safely on its own.
 
 from __future__ import annotations
 
+import collections
 import gc
 import json
 import math
@@ -57,7 +58,7 @@ from controlcore.loop import (
 )
 from controlcore.profiles import FORCE_COLUMNS, POSE_COLUMNS, TableError, parse_table, validate_profile
 from controlcore.safety import SafetyLimits
-from controlcore.sessionlog import SessionLog, check_session_id, log_path, read_log
+from controlcore.sessionlog import LogReader, SessionLog, check_session_id, log_path
 
 __all__ = ["CoreService", "ServiceConfig", "State", "zenoh_config"]
 
@@ -65,6 +66,7 @@ State = RunState  # the core's states are the loop's
 
 REPLY_TIMEOUT_S = 0.5
 LOG_PAGE_ROWS = 10_000
+LOG_READERS = 16  # sessions whose log readers (their row index) the core keeps, the latest queried
 REALTIME_PRIORITY = 50  # SCHED_FIFO priority of the control thread, where the OS allows it
 GIL_SWITCH_S = 0.001  # a thread waiting for the GIL gets it within about this long
 
@@ -151,6 +153,8 @@ class CoreService:
         self._closing = threading.Event()
         self._threads: list[threading.Thread] = []
         self._session_z: zenoh.Session | None = None
+        self._readers: collections.OrderedDict[str, LogReader] = collections.OrderedDict()
+        self._readers_lock = threading.Lock()
 
     @property
     def state(self) -> RunState:
@@ -412,29 +416,38 @@ class CoreService:
 
     def _on_log_query(self, query: zenoh.Query) -> None:
         session = str(query.key_expr).rsplit("/", 1)[-1]
-        try:
-            start = int(query.parameters.get("from") or 0)
-            path = log_path(self.cfg.log_dir, session)
-            content = read_log(path)
-        except FileNotFoundError:
-            result = wire.reply(False, self.state.value, f"no log for session {session}")
-        except ValueError as exc:
-            result = wire.reply(False, self.state.value, str(exc))
-        else:
-            rows = content.rows[start : start + LOG_PAGE_ROWS]
-            nxt = start + len(rows)
-            result = wire.reply(
-                True,
-                self.state.value,
-                session=session,
-                columns=content.columns,
-                start=start,
-                rows="\n".join(",".join(r) for r in rows),
-                next=nxt if nxt < len(content.rows) else None,
-                complete=content.complete and nxt >= len(content.rows),
-                meta=content.meta,
-            )
+        result = self.log_page(session, query.parameters.get("from"))
         query.reply(query.key_expr, wire.encode(result), encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    def log_page(self, session: str, start_text: str | None) -> dict:
+        """The reply to ``log/<session>?from=<row>``: up to LOG_PAGE_ROWS rows from there, ``next`` the row
+        after them while more are written, ``complete`` once the end line is and every row was served.  Its
+        cost is the page and what was appended since the last query, not the log's length (LogReader)."""
+        try:
+            start = int(start_text or 0)
+            path = log_path(self.cfg.log_dir, session)
+            with self._readers_lock:
+                reader = self._readers.pop(session, None) or LogReader(path)
+                self._readers[session] = reader  # the latest queried last
+                while len(self._readers) > LOG_READERS:
+                    self._readers.popitem(last=False)
+            page = reader.page(start, LOG_PAGE_ROWS)
+        except FileNotFoundError:
+            return wire.reply(False, self.state.value, f"no log for session {session}")
+        except ValueError as exc:
+            return wire.reply(False, self.state.value, str(exc))
+        nxt = start + len(page.lines)
+        return wire.reply(
+            True,
+            self.state.value,
+            session=session,
+            columns=page.columns,
+            start=start,
+            rows="\n".join(page.lines),
+            next=nxt if nxt < page.rows else None,
+            complete=page.complete and nxt >= page.rows,
+            meta=page.meta,
+        )
 
 
 def _wire_reply(r: Reply) -> dict:

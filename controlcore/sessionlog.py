@@ -8,22 +8,38 @@ Format (version 1), UTF-8 text, one file per session ``<log-dir>/<session>.csv``
     # end ticks=<n> state=<final state>
 
 Lines are flushed at least once a second and the file is fsync'ed when the session ends, so a core
-killed with SIGKILL leaves a file readable up to its last flushed second; ``read_log`` ignores a
-truncated last line.  A reader knows a log is complete by its ``# end`` line.
+killed with SIGKILL leaves a file readable up to its last flushed second; ``read_log`` and ``LogReader``
+ignore a truncated last line.  A reader knows a log is complete by its ``# end`` line.
+
+``read_log`` parses a whole file (tests, tools); the core serves its log queries with ``LogReader``, whose
+cost per page does not grow with the log: it reads only the bytes appended since its last call and seeks
+to a page through an index of row offsets.
 """
 
 from __future__ import annotations
 
 import os
 import re
+import threading
+from array import array
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import BinaryIO
 
 from controlcore import private_files
 from controlcore.wire import LOG_COLUMNS
 
-__all__ = ["FLUSH_EVERY_S", "LogContent", "SessionLog", "check_session_id", "log_path", "read_log"]
+__all__ = [
+    "FLUSH_EVERY_S",
+    "LogContent",
+    "LogPage",
+    "LogReader",
+    "SessionLog",
+    "check_session_id",
+    "log_path",
+    "read_log",
+]
 
 FLUSH_EVERY_S = 1.0
 _SESSION_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
@@ -109,3 +125,107 @@ def read_log(path: Path) -> LogContent:
             if len(cells) == len(columns):
                 rows.append(cells)
     return LogContent(meta, columns, rows, complete)
+
+
+INDEX_STRIDE = 256  # rows between two indexed byte offsets
+
+
+@dataclass(frozen=True)
+class LogPage:
+    meta: dict[str, str]
+    columns: list[str]
+    start: int
+    lines: list[str]  # whole tick lines from row ``start`` on
+    rows: int  # the log's whole rows so far
+    complete: bool  # the "# end" line was written
+
+
+class LogReader:
+    """Pages of one session log (growing while its session runs) from any row on.
+
+    Explicit state: how far the file has been scanned, the byte offset of every INDEX_STRIDE-th row and the
+    number of whole rows.  Each ``page`` first reads the bytes appended since the last scan (the file only
+    grows), then seeks to where the last page ended (the backend asks from there) or else to the indexed
+    row before its first: its cost is the new bytes and the page, not the log's length.  The rows are
+    those ``read_log`` keeps (its cells counted against the header's).
+    Thread-safe; ``bytes_read`` counts what it has read (a test's measure of the work per query).
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._lock = threading.Lock()
+        self.bytes_read = 0
+        self._reset(None)
+
+    def _reset(self, inode: int | None) -> None:
+        self._inode = inode
+        self._scanned = 0  # bytes of whole lines scanned
+        self._offsets = array("q")  # byte offset of rows 0, INDEX_STRIDE, 2 INDEX_STRIDE, ...
+        self._rows = 0
+        self._meta: dict[str, str] | None = None
+        self._columns: list[str] = []
+        self._commas = -1  # per row: the header's, once read
+        self._complete = False
+        self._cursor = (-1, 0)  # (row, byte offset) where the last page ended: where the next one usually starts
+
+    def page(self, start: int, limit: int) -> LogPage:
+        """Up to ``limit`` rows from row ``start``; FileNotFoundError, ValueError if not a session log."""
+        if start < 0:
+            raise ValueError("from must be a row number >= 0")
+        with self._lock, open(self.path, "rb") as f:
+            self._scan(f)
+            lines: list[str] = []
+            if start < self._rows:
+                row, at = self._cursor
+                if row != start:  # not where the last page ended: from the indexed row before it
+                    row, at = start - start % INDEX_STRIDE, self._offsets[start // INDEX_STRIDE]
+                f.seek(at)
+                skip, want = start - row, min(limit, self._rows - start)
+                read = 0
+                for raw in f:
+                    read += len(raw)
+                    if not self._is_row(raw):
+                        continue
+                    if skip:
+                        skip -= 1
+                        continue
+                    lines.append(raw[:-1].decode("utf-8"))
+                    if len(lines) >= want:
+                        break
+                self.bytes_read += read
+                self._cursor = (start + len(lines), at + read)
+            return LogPage(self._meta or {}, self._columns, start, lines, self._rows, self._complete)
+
+    def _is_row(self, raw: bytes) -> bool:
+        return not raw.startswith(b"#") and raw.count(b",") == self._commas and raw.endswith(b"\n")
+
+    def _scan(self, f: BinaryIO) -> None:
+        st = os.fstat(f.fileno())
+        if st.st_ino != self._inode or st.st_size < self._scanned:  # a new file under the name: start over
+            self._reset(st.st_ino)
+        f.seek(self._scanned)
+        data = f.read(st.st_size - self._scanned)
+        self.bytes_read += len(data)
+        end = data.rfind(b"\n") + 1  # a last line without its newline is not whole yet
+        pos = self._scanned
+        for raw in data[:end].splitlines(keepends=True):
+            if self._commas < 0:
+                self._header(raw)
+            elif raw.startswith(b"#"):
+                self._complete = self._complete or raw.startswith(b"# end")
+            elif raw.count(b",") == self._commas:
+                if self._rows % INDEX_STRIDE == 0:
+                    self._offsets.append(pos)
+                self._rows += 1
+            pos += len(raw)
+        self._scanned = pos
+
+    def _header(self, raw: bytes) -> None:
+        text = raw.decode("utf-8").rstrip("\n")
+        if self._meta is None:
+            if not text.startswith("# genu session log v1"):
+                raise ValueError(f"{self.path.name} is not a genu session log v1")
+            self._meta = dict(kv.split("=", 1) for kv in text.split()[5:] if "=" in kv)
+        else:
+            self._columns = text.split(",")
+            self._commas = len(self._columns) - 1
