@@ -104,7 +104,7 @@ def main() -> None:
         poller = threading.Thread(target=ingest, daemon=True)
         poller.start()
         print(f"running {minutes:g} min, checkpoints {checkpoints} min ...", flush=True)
-        last_t, last_cpu = time.monotonic(), cpu_s(core.pid)
+        last_t, last_cpu, last_missed = time.monotonic(), cpu_s(core.pid), 0
         for m in checkpoints:
             time.sleep(max(0.0, t_start + m * 60.0 - time.monotonic()))
             now, cpu = time.monotonic(), cpu_s(core.pid)
@@ -118,6 +118,7 @@ def main() -> None:
                     "min": m,
                     "cpu_pct": 100.0 * (cpu - last_cpu) / (now - last_t),
                     "missed": status["loop"]["missed"],
+                    "missed_since": status["loop"]["missed"] - last_missed,
                     "overruns": status["loop"]["overruns"],
                     "stored": polls[-1][2] if polls else 0,
                     "rtt_median_ms": float(np.median(recent)) if recent else float("nan"),
@@ -126,7 +127,7 @@ def main() -> None:
                     "old_rows": len(old.rows),
                 }
             )
-            last_t, last_cpu = now, cpu
+            last_t, last_cpu, last_missed = now, cpu, status["loop"]["missed"]
             print(f"  {m:g} min done", flush=True)
         stop.set()
         poller.join(timeout=15)
@@ -148,12 +149,13 @@ def main() -> None:
     base_missed = int((base // 10).sum())
     print(f"CPUs {os.cpu_count()}; a {minutes:g}-minute session at 100 Hz, its log polled every {POLL_S} s")
     print(
-        f"  {'at':>6} | {'core CPU':>9} | {'missed':>6} | {'overruns':>8} | {'rows served':>11} | "
+        f"  {'at':>8} | {'core CPU':>9} | {'missed (since last)':>19} | {'overruns':>8} | {'rows served':>11} | "
         f"{'query now (median/max)':>22} | {'old whole-file read':>19} | {'old read / poll':>15}"
     )
     for r in rows_out:
         print(
-            f"  {r['min']:4g} min | {r['cpu_pct']:7.1f} % | {r['missed']:6d} | {r['overruns']:8d} | "
+            f"  {r['min']:4g} min | {r['cpu_pct']:7.1f} % | {r['missed']:8d} ({r['missed_since']:8d}) | "
+            f"{r['overruns']:8d} | "
             f"{r['stored']:11d} | {r['rtt_median_ms']:8.2f} / {r['rtt_max_ms']:8.2f} ms | "
             f"{r['old_read_ms']:13.0f} ms | {100 * r['old_read_ms'] / 1e3 / POLL_S:13.1f} %"
         )
@@ -161,9 +163,12 @@ def main() -> None:
         f"  baseline, an empty Python loop on the same deadlines for {args.baseline_s:.0f} s: CPU {base_cpu:.1f} %, "
         f"missed {base_missed}"
     )
-    print("  (old read / poll: the share of one CPU the previous whole-file read of each query would take)")
+    print("  (CPU and missed: over the interval since the previous checkpoint; the first includes the load, whose")
+    print("  DMP fit runs on a Zenoh thread; old read / poll: the share of one CPU the previous whole-file read of")
+    print("  every query would take)")
     first, last = rows_out[0], rows_out[-1]
-    flat = last["cpu_pct"] <= first["cpu_pct"] * 1.25 + 1.0 and last["missed"] <= base_missed
+    later = sum(r["missed_since"] for r in rows_out[1:])
+    flat = last["cpu_pct"] <= first["cpu_pct"] * 1.25 + 1.0 and later <= base_missed
     print(f"  goal: CPU and missed ticks flat over the session {'PASS' if flat else 'MISS'}")
     baseline = f"empty Python loop on the same deadlines ({args.baseline_s:.0f} s)"
     for r in rows_out:
@@ -176,7 +181,8 @@ def main() -> None:
             verdict="PASS" if flat else "MISS",
             peer=baseline,
             peer_median=base_cpu,
-            note=f"missed {r['missed']} (baseline {base_missed}); query median {r['rtt_median_ms']:.2f} ms; "
+            note=f"missed {r['missed_since']} since the last checkpoint (baseline {base_missed}); "
+            f"query median {r['rtt_median_ms']:.2f} ms; "
             f"old whole-file read {r['old_read_ms']:.0f} ms of {r['old_rows']} rows",
         )
 

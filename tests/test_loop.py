@@ -295,3 +295,40 @@ def test_a_start_whose_approach_fails_a_check_is_refused_with_the_reason():
         r.reason
         == "cannot approach the exercise's first pose: the approach is 90 mm in (xm, zm), beyond the 50 mm bound"
     )
+
+
+def test_pause_stop_and_estop_work_during_the_approach():
+    robot = SimRobot(T1[0], PatientSpec(), seed=0)
+    records: list = []
+    loop = Loop(
+        robot, 0.01, SimClock(0.01), now=lambda: robot.time_s, advance=robot.advance, listener=records.append,
+        approach=Approacher(),
+    )  # fmt: skip
+    assert loop.apply("load", (Controller(T1[700:1100]), "s-a")).ok  # 39 mm from T1's first pose
+    assert loop.apply("start").state == RunState.APPROACHING
+    loop.clock.start()
+    for _ in range(100):
+        loop.step()
+    assert loop.apply("pause").state == RunState.PAUSED
+    for _ in range(20):
+        loop.step()
+    held = [r.out.q_ref for r in records[-20:] if isinstance(r, TickRecord)]
+    assert np.allclose(held[0], held[-1]) and np.abs(held[-1] - robot.read_positions()).max() < 1e-3
+    assert loop.apply("resume").state == RunState.APPROACHING  # not the exercise: it has not begun
+    for _ in range(20):
+        loop.step()
+    assert loop.apply("stop").state == RunState.STOPPING
+    n = 0
+    while loop.state == RunState.STOPPING:
+        loop.step()
+        n += 1
+    assert loop.state == RunState.STOPPED and robot._plant.braked and n == pytest.approx(100, abs=2)  # the ramp
+    assert [r.text for r in records if isinstance(r, Transition)][-1] == "stopped at rest during the approach"
+    # e-stop: braked at the next tick boundary, whatever the approach was doing
+    assert loop.apply("load", (Controller(T1[0:300]), "s-b")).ok and loop.apply("start").ok
+    for _ in range(50):
+        loop.step()
+    assert loop.state == RunState.APPROACHING
+    loop.estop(time.monotonic(), 0.0)
+    loop.step()
+    assert loop.state == RunState.STOPPED and robot._plant.braked
