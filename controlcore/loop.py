@@ -588,7 +588,7 @@ class Loop:
                     # the plan starts from IK of the motion capture's pose; the encoders' small disagreement
                     # with it fades out along the path instead of being a step at its first tick
                     fade = np.linspace(1.0, 0.0, len(planned) + 1)[:, None]
-                    path = np.vstack([q, planned]) + fade * (q - planned[0])
+                    path = np.vstack([planned[:1], planned]) + fade * (q - planned[0])  # row 0: q
             try:
                 self.robot.enable()
             except Exception as exc:  # the drives refuse: say why, stay loaded

@@ -255,6 +255,7 @@ def test_t2_started_where_t1_was_stopped_approaches_at_the_speed_limits_first(tm
     ticks = [r for r in records[first:] if isinstance(r, TickRecord)]
     approach = [r for r in ticks if r.state == RunState.APPROACHING]
     assert ticks[len(approach)].state == RunState.RUNNING and all(r.out is not None for r in ticks)
+    assert np.abs(approach[0].out.q_ref - approach[0].q).max() < 1e-5  # from the measured lengths: no step
     # the measured pose's speed over 100 ms windows, the motion capture's noise included (over 50 ms it alone
     # reaches 0.8 deg/s on theta and psi)
     y = np.array([r.y for r in approach])
