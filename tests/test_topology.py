@@ -295,7 +295,7 @@ def test_two_robots_run_sessions_at_once_through_the_router_without_cross_talk(t
         assert done["outcome"] == "finished", done
         logged = topo.assert_fully_ingested(done, robot)
         # one line per DMP step: the exercise ends when the phase reaches the last row, rows - 1 steps in
-        assert len(logged) == len(rows) - 1
+        assert len([r for r in logged if r[2] != "approaching"]) == len(rows) - 1
     for robot in ROBOTS:
         robots, sessions, _ = topo.watch[robot].seen()
         assert robots == {robot}
@@ -316,7 +316,9 @@ def test_a_router_killed_and_restarted_mid_session_loses_no_tick(topo):
     topo.restart_router()  # on the same endpoint, launched 1 s after the kill
     done = topo.wait_ended(s["id"])
     assert done["outcome"] == "finished", done  # the core ran on alone; the API caught up once reconnected
-    assert len(topo.assert_fully_ingested(done, "genuA")) == len(rows) - 1
+    logged = topo.assert_fully_ingested(done, "genuA")
+    # rows - 1 DMP steps, after the approach from where the last test's session left the robot
+    assert len([r for r in logged if r[2] != "approaching"]) == len(rows) - 1
     assert topo.api_sees_core()
     for robot in ROBOTS:
         wait_until(f"{robot}'s core through the new router", lambda r=robot: topo.core_status(r), 10.0)
